@@ -1,0 +1,13 @@
+//! The lab's parameter and calibration files: their formats, loading with
+//! checksums, validation with errors that name file, field and value, and
+//! the electromagnet laws the parameters describe.
+
+pub mod error;
+pub mod load;
+pub mod magnetics;
+pub mod params;
+
+pub use error::{Checker, FileError};
+pub use load::{parse_toml, read_toml, sha256_hex, Loaded};
+pub use magnetics::{ForceGradients, MagnetModel};
+pub use params::BogieParams;

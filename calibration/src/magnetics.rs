@@ -1,0 +1,157 @@
+//! The electromagnet laws of chapter 2, parametrized by [`MagnetParams`]:
+//! levitation and lateral force with fringing (Eq. 2.20-2.21), inductance
+//! (Eq. 2.9 times Eq. 2.31's lateral factor), flux density (Eq. 4.25), and
+//! their linearization (Eq. 2.12-2.13, 4.31-4.33). Both the simulated plant
+//! and the controllers use these, so there is one force law in the project
+//! (ERRATA.md, Eq. 2.57).
+//!
+//! Conventions: `gap_m` is z, the distance from the rail's underside down to
+//! the pole face; `lateral_m` is y, the magnet's offset from its rail's centre
+//! line (any sign, the laws are even or odd in it). Forces are magnitudes of
+//! attraction: the lift force pulls the magnet up, towards the rail.
+
+use std::f64::consts::PI;
+
+use crate::params::MagnetParams;
+
+/// Precomputed constants of one magnet type.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MagnetModel {
+    /// mu0 N^2 L_m W_m / 4: the force coefficient of Eq. 2.20 (N m^2 / A^2).
+    force_coeff: f64,
+    /// mu0 N^2 L_m / 2: the prefactor of Eq. 2.9 (H m).
+    inductance_coeff: f64,
+    /// mu0 N / 2: the prefactor of Eq. 4.25 (T m / A).
+    flux_coeff: f64,
+    /// Pole width W_m (m).
+    pub pole_width_m: f64,
+    /// Pole face area A = L_m W_m (m^2), Eq. 2.56.
+    pub pole_area_m2: f64,
+}
+
+/// `u atan u`, with its value at 0 handled by the formula itself.
+fn u_atan_u(u: f64) -> f64 {
+    u * u.atan()
+}
+
+impl MagnetModel {
+    pub fn new(p: &MagnetParams) -> Self {
+        let mu_n2 = p.mu0 * p.turns * p.turns;
+        Self {
+            force_coeff: mu_n2 * p.pole_length_m * p.pole_width_m / 4.0,
+            inductance_coeff: mu_n2 * p.pole_length_m / 2.0,
+            flux_coeff: p.mu0 * p.turns / 2.0,
+            pole_width_m: p.pole_width_m,
+            pole_area_m2: p.pole_length_m * p.pole_width_m,
+        }
+    }
+
+    /// rho(y, z) of Eq. 2.20: the fringing factor of the lift force.
+    pub fn rho(&self, gap_m: f64, lateral_m: f64) -> f64 {
+        let u = lateral_m / gap_m;
+        1.0 + 2.0 / PI * gap_m / self.pole_width_m * (1.0 - u_atan_u(u))
+    }
+
+    /// epsilon(y, z) of Eq. 2.21: the fringing factor of the lateral force.
+    pub fn epsilon(&self, gap_m: f64, lateral_m: f64) -> f64 {
+        2.0 / PI * gap_m / self.pole_width_m * (lateral_m / gap_m).atan()
+    }
+
+    /// mu0 N^2 I^2 L_m W_m / (4 z^2), the common factor of Eq. 2.20-2.21 (N).
+    fn force_scale(&self, current_a: f64, gap_m: f64) -> f64 {
+        self.force_coeff * current_a * current_a / (gap_m * gap_m)
+    }
+
+    /// Lift force, Eq. 2.20 (N, towards the rail).
+    pub fn lift_force_n(&self, current_a: f64, gap_m: f64, lateral_m: f64) -> f64 {
+        self.force_scale(current_a, gap_m) * self.rho(gap_m, lateral_m)
+    }
+
+    /// Lateral force on the magnet, Eq. 2.21 (N, in +y). It pulls the magnet
+    /// back towards its rail's centre line: negative for a positive offset.
+    pub fn lateral_force_n(&self, current_a: f64, gap_m: f64, lateral_m: f64) -> f64 {
+        -self.force_scale(current_a, gap_m) * self.epsilon(gap_m, lateral_m)
+    }
+
+    /// The current that makes the lift force `force_n` at this gap and
+    /// offset: the exact inversion of Eq. 2.20 (A). Zero for no force.
+    pub fn current_for_lift_a(&self, force_n: f64, gap_m: f64, lateral_m: f64) -> f64 {
+        let per_amp2 = self.force_scale(1.0, gap_m) * self.rho(gap_m, lateral_m);
+        (force_n.max(0.0) / per_amp2).sqrt()
+    }
+
+    /// The bracket of Eq. 2.31 / 4.25: `1 + 2z/(pi w) [1 + ln(1 + u^2)/2 - u atan u]`.
+    fn lateral_bracket(&self, gap_m: f64, lateral_m: f64) -> f64 {
+        let u = lateral_m / gap_m;
+        1.0 + 2.0 * gap_m / (PI * self.pole_width_m)
+            * (1.0 + 0.5 * (1.0 + u * u).ln() - u_atan_u(u))
+    }
+
+    /// Inductance (H): Eq. 2.9 for the gap, times Eq. 2.31's lateral factor
+    /// `L231(z, y) / L231(z, 0)` (the model odu-bogie.toml names).
+    pub fn inductance_h(&self, gap_m: f64, lateral_m: f64) -> f64 {
+        let eq2_9 =
+            self.inductance_coeff * (self.pole_width_m / gap_m + 2.0 / PI * (1.0 / gap_m).ln());
+        eq2_9 * self.lateral_bracket(gap_m, lateral_m) / self.lateral_bracket(gap_m, 0.0)
+    }
+
+    /// Flux density at the pole face, Eq. 4.25 (T).
+    pub fn flux_density_t(&self, current_a: f64, gap_m: f64, lateral_m: f64) -> f64 {
+        self.flux_coeff * current_a / gap_m * self.lateral_bracket(gap_m, lateral_m)
+    }
+
+    /// Flux through the pole face, Phi = B A (Eq. 2.56 with Eq. 4.25), Wb.
+    pub fn flux_wb(&self, flux_density_t: f64) -> f64 {
+        flux_density_t * self.pole_area_m2
+    }
+
+    /// The gap implied by a flux density and a current at y = 0, inverting
+    /// Eq. 2.55: `B = mu0 N I / (2 z) + mu0 N I / (pi W)`. `None` when the
+    /// reading cannot come from a positive gap (B at or below the fringing term).
+    pub fn gap_from_flux_m(&self, flux_density_t: f64, current_a: f64) -> Option<f64> {
+        let fringe = 2.0 * self.flux_coeff * current_a / (PI * self.pole_width_m);
+        let core = flux_density_t - fringe;
+        let gap = self.flux_coeff * current_a / core;
+        (core.abs() > f64::EPSILON && gap > 0.0 && gap.is_finite()).then_some(gap)
+    }
+
+    /// The current at which one magnet carries `force_n` at `gap_m`, y = 0.
+    pub fn equilibrium_current_a(&self, force_n: f64, gap_m: f64) -> f64 {
+        self.current_for_lift_a(force_n, gap_m, 0.0)
+    }
+
+    /// Linearization of the lift force at (I0, z0, y0): the partial
+    /// derivatives of Eq. 2.20. At y0 = 0 they are Eq. 2.12 (`k_z`, here with
+    /// the sign of dF/dz, i.e. negative) and Eq. 2.13 (`k_i`); `k_y` is the
+    /// derivative in y derived from Eq. 2.20 (Eq. 4.32 as printed carries an
+    /// extra W_m, ERRATA.md).
+    pub fn lift_gradients(&self, current_a: f64, gap_m: f64, lateral_m: f64) -> ForceGradients {
+        let z = gap_m;
+        let y = lateral_m;
+        let s = self.force_scale(current_a, z);
+        let rho = self.rho(z, y);
+        let w = self.pole_width_m;
+        // rho = 1 + (2/(pi W)) (z - y atan(y/z))
+        // d rho/dz = (2/(pi W)) (1 + y^2 / (z^2 + y^2))
+        // d rho/dy = -(2/(pi W)) (atan(y/z) + y z / (z^2 + y^2))
+        let r2 = z * z + y * y;
+        let drho_dz = 2.0 / (PI * w) * (1.0 + y * y / r2);
+        let drho_dy = -2.0 / (PI * w) * ((y / z).atan() + y * z / r2);
+        ForceGradients {
+            dforce_dgap_n_per_m: -2.0 * s / z * rho + s * drho_dz,
+            dforce_dcurrent_n_per_a: 2.0 * s / current_a * rho,
+            dforce_dlateral_n_per_m: s * drho_dy,
+        }
+    }
+}
+
+/// Partial derivatives of the lift force (N/m, N/A, N/m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceGradients {
+    /// dF/dz: negative, the negative spring of Eq. 2.12.
+    pub dforce_dgap_n_per_m: f64,
+    /// dF/dI: Eq. 2.13.
+    pub dforce_dcurrent_n_per_a: f64,
+    /// dF/dy.
+    pub dforce_dlateral_n_per_m: f64,
+}

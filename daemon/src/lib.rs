@@ -1,0 +1,2 @@
+//! maglevd (issue 4). Not written yet: this crate holds no logic until the
+//! real-time loop lands.

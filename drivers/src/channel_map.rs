@@ -1,0 +1,443 @@
+//! The channel map: which comedi channel (device, subdevice, channel, range,
+//! analog reference) carries which sensor or amplifier line. Loaded from a
+//! TOML file in calibration/ and resolved once, at start-up, into fixed
+//! indices so the loop never searches.
+
+use std::collections::BTreeSet;
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use maglev_calibration::{read_toml, Checker, FileError, Loaded};
+use serde::{Deserialize, Serialize};
+
+use crate::daq::{MAX_AI_CHANNELS, MAX_AO_CHANNELS, MAX_DIO_LINES};
+
+/// Number of magnets (and so of gap, Hall, accelerometer, monitor and
+/// command channels) the bogie has.
+pub const MAGNETS: usize = 6;
+/// Number of lateral lasers.
+pub const LATERAL_SENSORS: usize = 2;
+
+/// A signal the bogie carries on an analog input. Magnet and sensor numbers
+/// are 1-based, as on the bogie's labels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum AnalogInput {
+    Gap(usize),
+    Lateral(usize),
+    Hall(usize),
+    Accel(usize),
+    CurrentMonitor(usize),
+}
+
+/// A signal on an analog output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum AnalogOutput {
+    CurrentCommand(usize),
+}
+
+/// A digital input line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DigitalInput {
+    /// The e-stop chain: asserted when the e-stop is pressed (or the chain is open).
+    EStop,
+    /// The amplifiers' fault output.
+    AmplifierFault,
+}
+
+/// A digital output line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DigitalOutput {
+    AmplifierEnable,
+    /// Toggled every tick; the amplifiers' watchdog drops them when it stops.
+    Heartbeat,
+}
+
+fn parse_numbered(s: &str, prefix: &str, max: usize) -> Option<usize> {
+    let n: usize = s.strip_prefix(prefix)?.parse().ok()?;
+    (1..=max).contains(&n).then_some(n)
+}
+
+impl FromStr for AnalogInput {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let found = parse_numbered(s, "gap_", MAGNETS)
+            .map(Self::Gap)
+            .or_else(|| parse_numbered(s, "lateral_", LATERAL_SENSORS).map(Self::Lateral))
+            .or_else(|| parse_numbered(s, "hall_", MAGNETS).map(Self::Hall))
+            .or_else(|| parse_numbered(s, "accel_", MAGNETS).map(Self::Accel))
+            .or_else(|| parse_numbered(s, "current_monitor_", MAGNETS).map(Self::CurrentMonitor));
+        found.ok_or_else(|| {
+            "is not an analog input signal: expected gap_1..gap_6, lateral_1..lateral_2, \
+             hall_1..hall_6, accel_1..accel_6 or current_monitor_1..current_monitor_6"
+                .to_string()
+        })
+    }
+}
+
+impl fmt::Display for AnalogInput {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Gap(n) => write!(f, "gap_{n}"),
+            Self::Lateral(n) => write!(f, "lateral_{n}"),
+            Self::Hall(n) => write!(f, "hall_{n}"),
+            Self::Accel(n) => write!(f, "accel_{n}"),
+            Self::CurrentMonitor(n) => write!(f, "current_monitor_{n}"),
+        }
+    }
+}
+
+impl FromStr for AnalogOutput {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        parse_numbered(s, "current_command_", MAGNETS)
+            .map(Self::CurrentCommand)
+            .ok_or_else(|| {
+                "is not an analog output signal: expected current_command_1..current_command_6"
+                    .to_string()
+            })
+    }
+}
+
+impl fmt::Display for AnalogOutput {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::CurrentCommand(n) => write!(f, "current_command_{n}"),
+        }
+    }
+}
+
+/// Comedi's analog reference (`AREF_GROUND`, `AREF_COMMON`, `AREF_DIFF`, `AREF_OTHER`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Aref {
+    Ground,
+    Common,
+    Diff,
+    Other,
+}
+
+/// A DAQ device the map uses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeviceEntry {
+    /// The name the channels refer to.
+    pub name: String,
+    /// The device node, e.g. `/dev/comedi0`.
+    pub path: PathBuf,
+    /// The comedi driver and board names the device must report.
+    pub driver: String,
+    pub board: String,
+}
+
+/// One analog channel as comedi addresses it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnalogEntry {
+    pub signal: String,
+    pub device: String,
+    pub subdevice: u32,
+    pub channel: u32,
+    /// Comedi's range index on that subdevice.
+    pub range: u32,
+    /// The range in volts that index stands for (checked against the board).
+    pub range_v: [f64; 2],
+    pub aref: Aref,
+    /// The serial number of the sensor or amplifier on this channel.
+    #[serde(default)]
+    pub serial: Option<String>,
+}
+
+/// One digital line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DigitalEntry<S> {
+    pub signal: S,
+    pub device: String,
+    pub subdevice: u32,
+    pub channel: u32,
+    /// Whether the signal is asserted by a high level. Safety lines are wired
+    /// so that a broken wire reads as asserted (e-stop, fault) or as off
+    /// (enable): fail-safe.
+    pub active_high: bool,
+}
+
+/// The channel map file as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChannelMapFile {
+    pub devices: Vec<DeviceEntry>,
+    pub analog_inputs: Vec<AnalogEntry>,
+    pub analog_outputs: Vec<AnalogEntry>,
+    pub digital_inputs: Vec<DigitalEntry<DigitalInput>>,
+    pub digital_outputs: Vec<DigitalEntry<DigitalOutput>>,
+}
+
+/// Fixed indices of every signal into the scan and output arrays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SignalIndex {
+    pub gap: [usize; MAGNETS],
+    pub lateral: [usize; LATERAL_SENSORS],
+    pub hall: [usize; MAGNETS],
+    pub accel: [usize; MAGNETS],
+    pub current_monitor: [usize; MAGNETS],
+    pub current_command: [usize; MAGNETS],
+    /// Bit positions and active levels of the digital lines.
+    pub estop: Line,
+    pub amplifier_fault: Line,
+    pub amplifier_enable: Line,
+    pub heartbeat: Line,
+}
+
+/// A digital line's bit in the DI/DO word and its active level.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Line {
+    pub bit: u32,
+    pub active_high: bool,
+}
+
+impl Line {
+    /// Whether the signal is asserted in the raw word `bits`.
+    pub fn is_asserted(&self, bits: u32) -> bool {
+        (bits >> self.bit & 1 == 1) == self.active_high
+    }
+
+    /// Drives the signal asserted or not into the raw word `bits`.
+    pub fn drive(&self, bits: &mut u32, asserted: bool) {
+        let high = asserted == self.active_high;
+        if high {
+            *bits |= 1 << self.bit;
+        } else {
+            *bits &= !(1 << self.bit);
+        }
+    }
+}
+
+/// A validated channel map with its resolved indices.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelMap {
+    pub file: ChannelMapFile,
+    pub analog_inputs: Vec<AnalogInput>,
+    pub analog_outputs: Vec<AnalogOutput>,
+    pub index: SignalIndex,
+}
+
+/// The channel map of the lab's two ni_pcimio boards, shipped in calibration/.
+pub fn lab_channel_map_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../calibration/channels/lab-ni-pcimio.toml")
+}
+
+impl ChannelMap {
+    pub fn load(path: &Path) -> Result<Loaded<Self>, FileError> {
+        let loaded: Loaded<ChannelMapFile> = read_toml(path)?;
+        let map = Self::resolve(loaded.value, path)?;
+        Ok(Loaded {
+            value: map,
+            path: loaded.path,
+            sha256_hex: loaded.sha256_hex,
+        })
+    }
+
+    /// Validates the file and resolves every signal to its index.
+    pub fn resolve(file: ChannelMapFile, origin: &Path) -> Result<Self, FileError> {
+        let mut c = Checker::new(origin);
+        let devices: BTreeSet<&str> = file.devices.iter().map(|d| d.name.as_str()).collect();
+        c.require(
+            devices.len() == file.devices.len(),
+            "devices",
+            format!("{} entries", file.devices.len()),
+            "device names must be unique",
+        );
+        c.require(
+            file.analog_inputs.len() <= MAX_AI_CHANNELS,
+            "analog_inputs",
+            file.analog_inputs.len(),
+            "more analog inputs than a scan carries",
+        );
+        c.require(
+            file.analog_outputs.len() <= MAX_AO_CHANNELS,
+            "analog_outputs",
+            file.analog_outputs.len(),
+            "more analog outputs than a write carries",
+        );
+        c.require(
+            file.digital_inputs.len() <= MAX_DIO_LINES
+                && file.digital_outputs.len() <= MAX_DIO_LINES,
+            "digital_inputs",
+            file.digital_inputs.len(),
+            "more digital lines than a scan carries",
+        );
+        let mut addresses = BTreeSet::new();
+        let mut analog_inputs = Vec::new();
+        for (i, e) in file.analog_inputs.iter().enumerate() {
+            check_analog(&mut c, &devices, &mut addresses, "analog_inputs", i, e);
+            match e.signal.parse::<AnalogInput>() {
+                Ok(s) => analog_inputs.push(s),
+                Err(why) => c.require(
+                    false,
+                    &format!("analog_inputs[{i}].signal"),
+                    &e.signal,
+                    &why,
+                ),
+            }
+        }
+        let mut analog_outputs = Vec::new();
+        for (i, e) in file.analog_outputs.iter().enumerate() {
+            check_analog(&mut c, &devices, &mut addresses, "analog_outputs", i, e);
+            match e.signal.parse::<AnalogOutput>() {
+                Ok(s) => analog_outputs.push(s),
+                Err(why) => c.require(
+                    false,
+                    &format!("analog_outputs[{i}].signal"),
+                    &e.signal,
+                    &why,
+                ),
+            }
+        }
+        for (i, e) in file.digital_inputs.iter().enumerate() {
+            let field = format!("digital_inputs[{i}]");
+            c.require(
+                devices.contains(e.device.as_str()),
+                &format!("{field}.device"),
+                &e.device,
+                "names no device of `devices`",
+            );
+            c.require(
+                addresses.insert((e.device.clone(), e.subdevice, e.channel)),
+                &field,
+                format!("{}/{}/{}", e.device, e.subdevice, e.channel),
+                "uses a channel another entry uses",
+            );
+        }
+        for (i, e) in file.digital_outputs.iter().enumerate() {
+            let field = format!("digital_outputs[{i}]");
+            c.require(
+                devices.contains(e.device.as_str()),
+                &format!("{field}.device"),
+                &e.device,
+                "names no device of `devices`",
+            );
+            c.require(
+                addresses.insert((e.device.clone(), e.subdevice, e.channel)),
+                &field,
+                format!("{}/{}/{}", e.device, e.subdevice, e.channel),
+                "uses a channel another entry uses",
+            );
+        }
+        c.finish()?;
+
+        let find_ai = |signal: AnalogInput| -> Result<usize, FileError> {
+            let hits: Vec<usize> = (0..analog_inputs.len())
+                .filter(|&k| analog_inputs[k] == signal)
+                .collect();
+            one_index(origin, "analog_inputs", &signal.to_string(), &hits)
+        };
+        let find_ao = |signal: AnalogOutput| -> Result<usize, FileError> {
+            let hits: Vec<usize> = (0..analog_outputs.len())
+                .filter(|&k| analog_outputs[k] == signal)
+                .collect();
+            one_index(origin, "analog_outputs", &signal.to_string(), &hits)
+        };
+        let find_di = |signal: DigitalInput| -> Result<Line, FileError> {
+            let hits: Vec<usize> = (0..file.digital_inputs.len())
+                .filter(|&k| file.digital_inputs[k].signal == signal)
+                .collect();
+            let k = one_index(origin, "digital_inputs", &format!("{signal:?}"), &hits)?;
+            Ok(Line {
+                bit: k as u32,
+                active_high: file.digital_inputs[k].active_high,
+            })
+        };
+        let find_do = |signal: DigitalOutput| -> Result<Line, FileError> {
+            let hits: Vec<usize> = (0..file.digital_outputs.len())
+                .filter(|&k| file.digital_outputs[k].signal == signal)
+                .collect();
+            let k = one_index(origin, "digital_outputs", &format!("{signal:?}"), &hits)?;
+            Ok(Line {
+                bit: k as u32,
+                active_high: file.digital_outputs[k].active_high,
+            })
+        };
+        let per_magnet = |f: &dyn Fn(usize) -> AnalogInput| -> Result<[usize; MAGNETS], FileError> {
+            let mut out = [0; MAGNETS];
+            for (m, slot) in out.iter_mut().enumerate() {
+                *slot = find_ai(f(m + 1))?;
+            }
+            Ok(out)
+        };
+        let mut current_command = [0; MAGNETS];
+        for (m, slot) in current_command.iter_mut().enumerate() {
+            *slot = find_ao(AnalogOutput::CurrentCommand(m + 1))?;
+        }
+        let index = SignalIndex {
+            gap: per_magnet(&AnalogInput::Gap)?,
+            lateral: [
+                find_ai(AnalogInput::Lateral(1))?,
+                find_ai(AnalogInput::Lateral(2))?,
+            ],
+            hall: per_magnet(&AnalogInput::Hall)?,
+            accel: per_magnet(&AnalogInput::Accel)?,
+            current_monitor: per_magnet(&AnalogInput::CurrentMonitor)?,
+            current_command,
+            estop: find_di(DigitalInput::EStop)?,
+            amplifier_fault: find_di(DigitalInput::AmplifierFault)?,
+            amplifier_enable: find_do(DigitalOutput::AmplifierEnable)?,
+            heartbeat: find_do(DigitalOutput::Heartbeat)?,
+        };
+        Ok(Self {
+            file,
+            analog_inputs,
+            analog_outputs,
+            index,
+        })
+    }
+
+    /// The shipped map of the lab's boards.
+    pub fn lab() -> Result<Self, FileError> {
+        Self::load(&lab_channel_map_path()).map(|l| l.value)
+    }
+}
+
+fn check_analog(
+    c: &mut Checker,
+    devices: &BTreeSet<&str>,
+    addresses: &mut BTreeSet<(String, u32, u32)>,
+    list: &str,
+    i: usize,
+    e: &AnalogEntry,
+) {
+    let field = format!("{list}[{i}]");
+    c.require(
+        devices.contains(e.device.as_str()),
+        &format!("{field}.device"),
+        &e.device,
+        "names no device of `devices`",
+    );
+    c.interval(&format!("{field}.range_v"), e.range_v);
+    c.require(
+        addresses.insert((e.device.clone(), e.subdevice, e.channel)),
+        &field,
+        format!("{}/{}/{}", e.device, e.subdevice, e.channel),
+        "uses a channel another entry uses",
+    );
+}
+
+fn one_index(origin: &Path, list: &str, signal: &str, hits: &[usize]) -> Result<usize, FileError> {
+    match hits {
+        [k] => Ok(*k),
+        [] => Err(FileError::new(
+            origin,
+            list,
+            signal,
+            "this signal is missing: every signal of the bogie needs a channel",
+        )),
+        _ => Err(FileError::new(
+            origin,
+            list,
+            signal,
+            "this signal is mapped more than once",
+        )),
+    }
+}

@@ -1,0 +1,228 @@
+//! Volts <-> SI for every sensor and amplifier line. Volts exist only here
+//! and in the backends; everything past this module is SI.
+//!
+//! Every model has a valid band of input volts: the sensor's own output span
+//! widened by a small tolerance, and never the ADC's rails, where an open
+//! wire or a sensor beyond its range sits. A reading outside the band comes
+//! back as [`OutOfBand`], not as a number.
+
+use maglev_calibration::BogieParams;
+
+/// A reading outside its sensor's valid band (open wire, short, beyond range).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutOfBand {
+    pub volts: f64,
+}
+
+/// How far (as a fraction of the output span) a reading may stray past the
+/// sensor's nominal output before it is called out of band.
+pub const BAND_TOLERANCE: f64 = 0.01;
+
+/// The ADC of the analog inputs: its range and resolution.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdcRange {
+    pub min_v: f64,
+    pub max_v: f64,
+    pub bits: u32,
+}
+
+impl AdcRange {
+    pub fn from_params(p: &BogieParams) -> Self {
+        Self {
+            min_v: p.sensors.adc_range_v[0],
+            max_v: p.sensors.adc_range_v[1],
+            bits: p.sensors.adc_bits,
+        }
+    }
+
+    /// One code step: the range over 2^bits.
+    pub fn step_v(&self) -> f64 {
+        (self.max_v - self.min_v) / (1u64 << self.bits) as f64
+    }
+
+    /// The highest code.
+    pub fn max_code(&self) -> u32 {
+        ((1u64 << self.bits) - 1) as u32
+    }
+
+    /// What the converter returns for an input of `volts`: clipped to the
+    /// range and truncated to a code, as a bipolar NI E-series ADC does.
+    pub fn quantize(&self, volts: f64) -> f64 {
+        let code = ((volts - self.min_v) / self.step_v()).floor();
+        let code = code.clamp(0.0, self.max_code() as f64);
+        self.min_v + code * self.step_v()
+    }
+
+    /// The valid band of a sensor whose output spans `output_v`: widened by
+    /// [`BAND_TOLERANCE`], and kept one step inside both rails.
+    pub fn band_for(&self, output_v: [f64; 2]) -> [f64; 2] {
+        let tol = BAND_TOLERANCE * (output_v[1] - output_v[0]);
+        let lowest = self.min_v + self.step_v();
+        let highest = self.max_v - 1.5 * self.step_v();
+        [
+            (output_v[0] - tol).max(lowest),
+            (output_v[1] + tol).min(highest),
+        ]
+    }
+}
+
+fn in_band(band: [f64; 2], volts: f64) -> Result<f64, OutOfBand> {
+    if volts.is_finite() && volts >= band[0] && volts <= band[1] {
+        Ok(volts)
+    } else {
+        Err(OutOfBand { volts })
+    }
+}
+
+/// A sensor whose output is linear in its quantity: Hall sensors, lasers,
+/// accelerometers, amplifier current monitors.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinearSensor {
+    /// The quantity at 0 V (SI).
+    pub offset_si: f64,
+    /// SI units per volt.
+    pub gain_si_per_v: f64,
+    pub band_v: [f64; 2],
+}
+
+impl LinearSensor {
+    /// The model that maps `output_v` linearly onto `range_si`.
+    pub fn spanning(range_si: [f64; 2], output_v: [f64; 2], adc: &AdcRange) -> Self {
+        let gain = (range_si[1] - range_si[0]) / (output_v[1] - output_v[0]);
+        Self {
+            offset_si: range_si[0] - gain * output_v[0],
+            gain_si_per_v: gain,
+            band_v: adc.band_for(output_v),
+        }
+    }
+
+    pub fn to_si(&self, volts: f64) -> Result<f64, OutOfBand> {
+        in_band(self.band_v, volts).map(|v| self.offset_si + self.gain_si_per_v * v)
+    }
+
+    /// The output the sensor gives for `si` (unclipped).
+    pub fn to_volts(&self, si: f64) -> f64 {
+        (si - self.offset_si) / self.gain_si_per_v
+    }
+}
+
+/// The most coefficients a gap polynomial has (order 5).
+pub const MAX_POLY_COEFFS: usize = 6;
+
+/// An eddy-current gap sensor: a calibrated polynomial from volts to metres,
+/// monotonic over its valid band.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GapSensor {
+    /// `gap_m = sum c[k] v^k`, k from 0; unused coefficients are zero.
+    pub coeffs_m: [f64; MAX_POLY_COEFFS],
+    pub band_v: [f64; 2],
+}
+
+impl GapSensor {
+    /// The nominal (linear) curve of the parameter file's gap sensor.
+    pub fn nominal(p: &BogieParams, adc: &AdcRange) -> Self {
+        let g = &p.sensors.gap_sensor;
+        let lin = LinearSensor::spanning(g.range_m, g.output_v, adc);
+        let mut coeffs_m = [0.0; MAX_POLY_COEFFS];
+        coeffs_m[0] = lin.offset_si;
+        coeffs_m[1] = lin.gain_si_per_v;
+        Self {
+            coeffs_m,
+            band_v: lin.band_v,
+        }
+    }
+
+    /// The polynomial at `volts`, without the band check.
+    pub fn eval_m(&self, volts: f64) -> f64 {
+        self.coeffs_m
+            .iter()
+            .rev()
+            .fold(0.0, |acc, c| acc * volts + c)
+    }
+
+    pub fn to_si(&self, volts: f64) -> Result<f64, OutOfBand> {
+        in_band(self.band_v, volts).map(|v| self.eval_m(v))
+    }
+
+    /// The volts at which the curve reads `gap_m`, by bisection over the
+    /// valid band (the curve is monotonic there); clamped to the band's ends.
+    pub fn to_volts(&self, gap_m: f64) -> f64 {
+        let [mut lo, mut hi] = self.band_v;
+        let rising = self.eval_m(hi) > self.eval_m(lo);
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if (self.eval_m(mid) < gap_m) == rising {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        0.5 * (lo + hi)
+    }
+}
+
+/// The amplifier's analog current command: amperes to volts, clipped to the
+/// output range.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CurrentCommand {
+    pub volts_per_a: f64,
+    pub limit_v: f64,
+}
+
+impl CurrentCommand {
+    pub fn from_params(p: &BogieParams) -> Self {
+        Self {
+            volts_per_a: 10.0 / p.amplifier.command_full_scale_a,
+            limit_v: 10.0,
+        }
+    }
+
+    pub fn to_volts(&self, current_a: f64) -> f64 {
+        let v = current_a * self.volts_per_a;
+        if v.is_finite() {
+            v.clamp(-self.limit_v, self.limit_v)
+        } else {
+            0.0
+        }
+    }
+
+    /// The current a command voltage asks for.
+    pub fn to_amps(&self, volts: f64) -> f64 {
+        volts / self.volts_per_a
+    }
+}
+
+/// The nominal conversion models of every channel, from the parameter file.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorModels {
+    pub adc: AdcRange,
+    pub gap: [GapSensor; 6],
+    pub lateral: [LinearSensor; 2],
+    pub hall: [LinearSensor; 6],
+    pub accel: [LinearSensor; 6],
+    pub current_monitor: [LinearSensor; 6],
+    pub current_command: [CurrentCommand; 6],
+}
+
+impl SensorModels {
+    pub fn nominal(p: &BogieParams) -> Self {
+        let adc = AdcRange::from_params(p);
+        let s = &p.sensors;
+        let lateral =
+            LinearSensor::spanning(s.lateral_sensor.range_m, s.lateral_sensor.output_v, &adc);
+        let hall = LinearSensor::spanning(s.hall_sensor.range_t, s.hall_sensor.output_v, &adc);
+        let accel =
+            LinearSensor::spanning(s.accelerometer.range_m_s2, s.accelerometer.output_v, &adc);
+        let fs = p.amplifier.monitor_full_scale_a;
+        let monitor = LinearSensor::spanning([-fs, fs], [-10.0, 10.0], &adc);
+        Self {
+            adc,
+            gap: [GapSensor::nominal(p, &adc); 6],
+            lateral: [lateral; 2],
+            hall: [hall; 6],
+            accel: [accel; 6],
+            current_monitor: [monitor; 6],
+            current_command: [CurrentCommand::from_params(p); 6],
+        }
+    }
+}
