@@ -27,7 +27,14 @@ pub struct MagnetModel {
     pub pole_width_m: f64,
     /// Pole face area A = L_m W_m (m^2), Eq. 2.56.
     pub pole_area_m2: f64,
+    /// The flux density the iron saturates at (T).
+    pub saturation_flux_density_t: f64,
 }
+
+/// The exponent of the saturation curve: sharp, so the laws of chapter 2 hold
+/// unchanged in the operating range. `saturation_factor` takes its 8th root
+/// by three square roots, so it must stay 8.
+const SATURATION_SHARPNESS: i32 = 8;
 
 /// `u atan u`, with its value at 0 handled by the formula itself.
 fn u_atan_u(u: f64) -> f64 {
@@ -43,6 +50,7 @@ impl MagnetModel {
             flux_coeff: p.mu0 * p.turns / 2.0,
             pole_width_m: p.pole_width_m,
             pole_area_m2: p.pole_length_m * p.pole_width_m,
+            saturation_flux_density_t: p.saturation_flux_density_t,
         }
     }
 
@@ -100,6 +108,18 @@ impl MagnetModel {
         self.flux_coeff * current_a / gap_m * self.lateral_bracket(gap_m, lateral_m)
     }
 
+    /// The factor by which saturation lowers the flux density of Eq. 4.25:
+    /// `B_sat / B` for B far above `B_sat`, 1 far below,
+    /// `(1 + (B / B_sat)^8)^(-1/8)` in between. Chapter 2's laws leave
+    /// saturation out; the simulated plant multiplies B by this factor and the
+    /// force (which goes as B^2, Eq. 2.57) by its square.
+    pub fn saturation_factor(&self, flux_density_t: f64) -> f64 {
+        let r = flux_density_t / self.saturation_flux_density_t;
+        let r8 = r.powi(SATURATION_SHARPNESS);
+        // (1 + r^8)^(-1/8) by three square roots: cheap on the plant's hot path.
+        1.0 / (1.0 + r8).sqrt().sqrt().sqrt()
+    }
+
     /// Flux through the pole face, Phi = B A (Eq. 2.56 with Eq. 4.25), Wb.
     pub fn flux_wb(&self, flux_density_t: f64) -> f64 {
         flux_density_t * self.pole_area_m2
@@ -139,7 +159,8 @@ impl MagnetModel {
         let drho_dy = -2.0 / (PI * w) * ((y / z).atan() + y * z / r2);
         ForceGradients {
             dforce_dgap_n_per_m: -2.0 * s / z * rho + s * drho_dz,
-            dforce_dcurrent_n_per_a: 2.0 * s / current_a * rho,
+            // 2 F / I, written without dividing by I so it is 0, not NaN, at I = 0.
+            dforce_dcurrent_n_per_a: 2.0 * self.force_coeff * current_a / (z * z) * rho,
             dforce_dlateral_n_per_m: s * drho_dy,
         }
     }

@@ -76,6 +76,7 @@ pub struct MagnetParams {
     pub wire_gauge_awg: u32,
     pub max_continuous_current_a: f64,
     pub max_peak_current_a: f64,
+    pub saturation_flux_density_t: f64,
 }
 
 /// Gap set points and safety limits.
@@ -230,6 +231,8 @@ pub struct WindGust {
     pub start_s: f64,
     pub end_s: f64,
     pub shape: GustShape,
+    /// Duration of the 1-cosine rise (and fall) of the gust.
+    pub rise_s: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -273,6 +276,9 @@ pub struct Contact {
     pub force_floor_gap_m: f64,
 }
 
+/// How far (m) a magnet may sit from the station `half_base_m` / `half_track_m` name.
+pub const LAYOUT_TOLERANCE_M: f64 = 1e-6;
+
 /// The parameter file shipped in this crate's `bogie/` folder.
 pub fn default_params_path() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("bogie/odu-bogie.toml")
@@ -315,6 +321,14 @@ impl BogieParams {
         c.positive("vehicle.inertia_kg_m2.yy", v.inertia_kg_m2.yy);
         c.positive("vehicle.inertia_kg_m2.zz", v.inertia_kg_m2.zz);
         c.positive("vehicle.gravity_m_s2", v.gravity_m_s2);
+        let i = v.inertia_kg_m2;
+        c.require(
+            i.xx + i.yy >= i.zz && i.yy + i.zz >= i.xx && i.zz + i.xx >= i.yy,
+            "vehicle.inertia_kg_m2",
+            format!("{{ xx = {}, yy = {}, zz = {} }}", i.xx, i.yy, i.zz),
+            "principal moments of a rigid body must satisfy the triangle inequality \
+             (each at most the sum of the other two)",
+        );
 
         let m = &self.magnet;
         c.require(m.count > 0, "magnet.count", m.count, "must be at least 1");
@@ -333,6 +347,7 @@ impl BogieParams {
             m.max_continuous_current_a,
         );
         c.positive("magnet.max_peak_current_a", m.max_peak_current_a);
+        c.positive("magnet.saturation_flux_density_t", m.saturation_flux_density_t);
         c.require(
             m.max_peak_current_a >= m.max_continuous_current_a,
             "magnet.max_peak_current_a",
@@ -372,6 +387,18 @@ impl BogieParams {
         c.positive("amplifier.bus_voltage_v", a.bus_voltage_v);
         c.positive("amplifier.command_full_scale_a", a.command_full_scale_a);
         c.positive("amplifier.monitor_full_scale_a", a.monitor_full_scale_a);
+        c.require(
+            a.command_full_scale_a >= m.max_peak_current_a,
+            "amplifier.command_full_scale_a",
+            a.command_full_scale_a,
+            "must reach magnet.max_peak_current_a, or the peak current cannot be commanded",
+        );
+        c.require(
+            a.monitor_full_scale_a >= m.max_peak_current_a,
+            "amplifier.monitor_full_scale_a",
+            a.monitor_full_scale_a,
+            "must reach magnet.max_peak_current_a, or the monitor saturates below the peak",
+        );
 
         self.validate_modes(&mut c);
         self.validate_sensors(&mut c);
@@ -382,8 +409,12 @@ impl BogieParams {
         c.positive("girder.mass_per_length_kg_m", gi.mass_per_length_kg_m);
         c.positive("girder.flexural_rigidity_n_m2", gi.flexural_rigidity_n_m2);
         c.non_negative("girder.damping_ratio", gi.damping_ratio);
+        c.require(gi.modes >= 1, "girder.modes", gi.modes, "must be at least 1");
 
         let d = &self.disturbances;
+        for (i, speed) in d.girder_speeds_m_s.iter().enumerate() {
+            c.positive(&format!("disturbances.girder_speeds_m_s[{i}]"), *speed);
+        }
         c.require(
             d.wind_gust.amplitude_n.is_finite(),
             "disturbances.wind_gust.amplitude_n",
@@ -396,6 +427,13 @@ impl BogieParams {
             "disturbances.wind_gust.end_s",
             d.wind_gust.end_s,
             "must be after disturbances.wind_gust.start_s",
+        );
+        c.positive("disturbances.wind_gust.rise_s", d.wind_gust.rise_s);
+        c.require(
+            2.0 * d.wind_gust.rise_s <= d.wind_gust.end_s - d.wind_gust.start_s,
+            "disturbances.wind_gust.rise_s",
+            d.wind_gust.rise_s,
+            "the rise and the fall must fit between start_s and end_s",
         );
         c.non_negative(
             "disturbances.lateral_release.release_s",
@@ -469,7 +507,40 @@ impl BogieParams {
                 format!("x = {}, y = {}", m.x, m.y),
                 "must be finite and on one rail (y not zero)",
             );
+            c.require(
+                (m.y.abs() - l.half_track_m).abs() <= LAYOUT_TOLERANCE_M,
+                &format!("layout.magnets[{i}].y"),
+                m.y,
+                "must be +layout.half_track_m (left rail) or -layout.half_track_m (right rail)",
+            );
+            c.require(
+                m.x.abs() <= l.half_base_m + LAYOUT_TOLERANCE_M,
+                &format!("layout.magnets[{i}].x"),
+                m.x,
+                "must lie within +-layout.half_base_m",
+            );
+            c.require(
+                l.magnets[..i].iter().all(|o| {
+                    (o.x - m.x).abs() > LAYOUT_TOLERANCE_M || (o.y - m.y).abs() > LAYOUT_TOLERANCE_M
+                }),
+                &format!("layout.magnets[{i}]"),
+                format!("x = {}, y = {}", m.x, m.y),
+                "is the place of another magnet",
+            );
         }
+        let reach = l.magnets.iter().map(|m| m.x.abs()).fold(0.0, f64::max);
+        c.require(
+            l.magnets.is_empty() || (reach - l.half_base_m).abs() <= LAYOUT_TOLERANCE_M,
+            "layout.half_base_m",
+            l.half_base_m,
+            "must be the largest |x| of layout.magnets (the outermost magnets' station)",
+        );
+        c.require(
+            l.magnets.iter().any(|m| m.y > 0.0) && l.magnets.iter().any(|m| m.y < 0.0),
+            "layout.magnets",
+            format!("{} entries", l.magnets.len()),
+            "both rails need magnets (some with y > 0, some with y < 0)",
+        );
         let mut set = BTreeSet::new();
         c.require(
             l.four_magnet_set.len() == 4,
@@ -487,6 +558,22 @@ impl BogieParams {
             );
             c.require(set.insert(*id), &field, id, "is named twice");
         }
+        let places: Vec<MagnetPlace> = l
+            .magnets
+            .iter()
+            .filter(|m| set.contains(&m.id))
+            .copied()
+            .collect();
+        let both_rails = places.iter().any(|m| m.y > 0.0) && places.iter().any(|m| m.y < 0.0);
+        let two_stations = places
+            .iter()
+            .any(|m| (m.x - places[0].x).abs() > LAYOUT_TOLERANCE_M);
+        c.require(
+            places.len() < 4 || (both_rails && two_stations),
+            "layout.four_magnet_set",
+            format!("{:?}", l.four_magnet_set),
+            "must span both rails and two x stations, or roll or pitch cannot be held",
+        );
     }
 
     fn validate_modes(&self, c: &mut Checker) {
@@ -541,6 +628,12 @@ impl BogieParams {
             format!("{:?}", s.gap_sensor.range_m),
             "must reach beyond gap.max_safe_m",
         );
+        c.require(
+            s.gap_sensor.range_m[0] < self.gap.min_safe_m,
+            "sensors.gap_sensor.range_m",
+            format!("{:?}", s.gap_sensor.range_m),
+            "must reach below gap.min_safe_m",
+        );
         let l = &s.lateral_sensor;
         c.require(
             l.x_m.len() == l.count,
@@ -549,11 +642,27 @@ impl BogieParams {
             "must have one position per lateral sensor (count)",
         );
         c.require(
-            l.count == 2 && l.x_m.len() == 2 && l.x_m[0] != l.x_m[1],
+            l.count == 2,
             "sensors.lateral_sensor.count",
             l.count,
             "two lateral sensors at different x are needed to see lateral and yaw",
         );
+        for (i, x) in l.x_m.iter().enumerate() {
+            let field = format!("sensors.lateral_sensor.x_m[{i}]");
+            c.require(x.is_finite(), &field, x, "must be a finite number");
+            c.require(
+                x.abs() <= self.vehicle.length_m / 2.0,
+                &field,
+                x,
+                "must lie on the bogie (within +-vehicle.length_m / 2)",
+            );
+            c.require(
+                l.x_m[..i].iter().all(|other| other != x),
+                &field,
+                x,
+                "is the position of another lateral sensor: yaw cannot be seen",
+            );
+        }
         c.interval("sensors.lateral_sensor.range_m", l.range_m);
         c.interval("sensors.lateral_sensor.output_v", l.output_v);
         c.non_negative("sensors.lateral_sensor.noise_rms_m", l.noise_rms_m);

@@ -1,1 +1,19 @@
-//! placeholder
+//! The simulated ODU bogie: the nonlinear plant ([`plant`]), its sensors as
+//! the DAQ sees them ([`sensors`]), disturbances ([`disturbance`]), and
+//! [`SimDaq`], which puts it all behind the drivers' `Daq` trait. The
+//! open-loop scenario runner ([`scenario`]) checks the physics apart from any
+//! controller.
+
+pub mod butterworth;
+pub mod disturbance;
+pub mod model;
+pub mod plant;
+pub mod scenario;
+pub mod sensors;
+pub mod sim_daq;
+
+pub use disturbance::Disturbances;
+pub use model::{BogieModel, Coords, StaggerLayout, MAGNETS};
+pub use plant::{Drive, InitialState, MagnetTruth, Plant, PlantConfig, PlantInputs, Truth};
+pub use sensors::{SensorChain, SensorSet};
+pub use sim_daq::{BenchInputs, Pacing, SimDaq};

@@ -1,0 +1,460 @@
+//! The nonlinear plant: the rigid bogie in heave, roll, pitch, lateral and
+//! yaw (Eq. 4.12-4.13, Table 4.1), its flexible modes (Eq. 4.14), six
+//! electromagnets with fringing and stagger (Eq. 2.20-2.23), their coils
+//! behind current amplifiers whose output saturates at the bus voltage
+//! (Eq. 4.20-4.22 with the back-EMF sign of ERRATA.md), the rail's eddy-current
+//! lateral damping, and one-sided contacts with the landing skids and the
+//! rail. Integrated with classical RK4 at a fixed step, inputs held over each
+//! control period (zero-order hold, as the DAQ's outputs are).
+
+use crate::disturbance::Disturbances;
+use crate::model::{BogieModel, Coords, MAGNETS, MAX_MODES};
+
+/// Number of generalized coordinates (5 rigid + the flexible slots).
+const NQ: usize = 5 + MAX_MODES;
+/// Length of the state vector: coordinates, rates, coil currents.
+const NX: usize = 2 * NQ + MAGNETS;
+const CURRENT: usize = 2 * NQ;
+
+type StateVec = [f64; NX];
+
+/// How the coils are driven.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Drive {
+    /// Through the PWM current amplifiers (Eq. 4.21): the inputs are current
+    /// commands, the coil current follows with its own dynamics.
+    Amplifier,
+    /// Ideal current sources: the coil currents are the inputs, exactly.
+    /// For checking the mechanics and force laws apart from the coils.
+    IdealCurrent,
+}
+
+/// What the plant is told each control period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantInputs {
+    /// Current command per magnet (A); the coil current itself with
+    /// [`Drive::IdealCurrent`].
+    pub current_command_a: [f64; MAGNETS],
+    /// Whether the amplifiers are enabled. Disabled amplifiers put no
+    /// voltage on their coils but let the current decay through their
+    /// freewheeling diodes against the bus.
+    pub amplifier_enabled: [bool; MAGNETS],
+}
+
+impl Default for PlantInputs {
+    fn default() -> Self {
+        Self {
+            current_command_a: [0.0; MAGNETS],
+            amplifier_enabled: [false; MAGNETS],
+        }
+    }
+}
+
+/// The starting point of a run.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum InitialState {
+    /// Sitting on the landing skids, coils dead.
+    Resting,
+    /// Every gap at `gap_m`, at rest, with the given coil currents.
+    Levitated {
+        gap_m: f64,
+        #[serde(default)]
+        lateral_m: f64,
+        current_a: [f64; MAGNETS],
+    },
+}
+
+/// Everything that defines a simulated run besides the inputs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantConfig {
+    pub drive: Drive,
+    /// RK4 steps per control period.
+    pub substeps: usize,
+    /// The control period (s): one DAQ scan.
+    pub period_s: f64,
+    pub initial: InitialState,
+    pub disturbances: Disturbances,
+}
+
+/// One magnet's state as the physics sees it, after a step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MagnetTruth {
+    pub gap_m: f64,
+    pub gap_rate_m_s: f64,
+    /// Offset from the rail's centre line, stagger included.
+    pub lateral_offset_m: f64,
+    pub current_a: f64,
+    /// Lift force, Eq. 2.20 (N, up).
+    pub force_z_n: f64,
+    /// Lateral force on the magnet, Eq. 2.21, plus eddy damping (N, +y).
+    pub force_y_n: f64,
+    pub flux_density_t: f64,
+    pub coil_voltage_v: f64,
+    pub inductance_h: f64,
+    /// Vertical acceleration of the station (m/s^2, down +), gravity excluded.
+    pub accel_m_s2: f64,
+    pub on_skid: bool,
+    pub on_rail: bool,
+}
+
+/// The true state of the bogie at the current time.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Truth {
+    pub time_s: f64,
+    pub position: Coords,
+    pub velocity: Coords,
+    pub acceleration: Coords,
+    pub magnets: [MagnetTruth; MAGNETS],
+    /// The rail's downward displacement (gap variation).
+    pub rail_m: f64,
+    pub wind_force_n: f64,
+}
+
+/// Counts of contact events since the start.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ContactLog {
+    /// How many times a magnet has touched the rail (rising edges, per magnet).
+    pub rail_contacts: [u32; MAGNETS],
+    /// When the first rail contact happened.
+    pub first_rail_contact_s: Option<f64>,
+}
+
+/// The simulated bogie.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    model: BogieModel,
+    config: PlantConfig,
+    x: StateVec,
+    t: f64,
+    inputs: PlantInputs,
+    truth: Truth,
+    contacts: ContactLog,
+}
+
+/// Quantities of one magnet at one instant.
+struct MagnetEval {
+    lift_n: f64,
+    lateral_n: f64,
+    down_force_n: f64,
+    voltage_v: f64,
+    current_rate_a_s: f64,
+    flux_density_t: f64,
+    inductance_h: f64,
+    on_skid: bool,
+    on_rail: bool,
+}
+
+impl Plant {
+    pub fn new(model: BogieModel, config: PlantConfig) -> Self {
+        let mut x = [0.0; NX];
+        match config.initial {
+            InitialState::Resting => {
+                x[0] = model.resting_gap_m + model.skid_static_compression_m();
+            }
+            InitialState::Levitated {
+                gap_m,
+                lateral_m,
+                current_a,
+            } => {
+                x[0] = gap_m;
+                x[3] = lateral_m;
+                x[CURRENT..].copy_from_slice(&current_a);
+            }
+        }
+        let levitated = matches!(config.initial, InitialState::Levitated { .. });
+        let mut plant = Self {
+            model,
+            config,
+            x,
+            t: 0.0,
+            inputs: PlantInputs::default(),
+            truth: Truth::default(),
+            contacts: ContactLog::default(),
+        };
+        plant.apply_holds();
+        if levitated {
+            plant.settle_flexible_modes();
+        }
+        plant.update_truth();
+        plant
+    }
+
+    /// Sets the flexible modes to their static deflection under the present
+    /// magnet forces (Eq. 4.14 with q'' = q' = 0, `w^2 q = Psi^T F`), by fixed-point
+    /// iteration since the forces depend on the deflected gaps. A levitated
+    /// start then does not ring the modes.
+    fn settle_flexible_modes(&mut self) {
+        for _ in 0..50 {
+            let (dx, _) = self.derivative_and_magnets(self.t, &self.x);
+            for k in 0..self.model.modes {
+                let w2 = self.model.mode_omega_rad_s[k].powi(2);
+                self.x[5 + k] += dx[NQ + 5 + k] / w2;
+            }
+        }
+    }
+
+    pub fn model(&self) -> &BogieModel {
+        &self.model
+    }
+
+    pub fn config(&self) -> &PlantConfig {
+        &self.config
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.t
+    }
+
+    pub fn truth(&self) -> &Truth {
+        &self.truth
+    }
+
+    pub fn contacts(&self) -> &ContactLog {
+        &self.contacts
+    }
+
+    /// Sets the inputs held over the following control periods.
+    pub fn set_inputs(&mut self, inputs: &PlantInputs) {
+        self.inputs = *inputs;
+        if self.config.drive == Drive::IdealCurrent {
+            self.x[CURRENT..].copy_from_slice(&inputs.current_command_a);
+        }
+    }
+
+    /// Advances the plant by one control period.
+    pub fn advance(&mut self) {
+        let h = self.config.period_s / self.config.substeps as f64;
+        for _ in 0..self.config.substeps {
+            self.rk4_step(h);
+        }
+        self.update_truth();
+    }
+
+    fn rk4_step(&mut self, h: f64) {
+        let t = self.t;
+        let x0 = self.x;
+        let k1 = self.derivative(t, &x0);
+        let x1 = axpy(&x0, 0.5 * h, &k1);
+        let k2 = self.derivative(t + 0.5 * h, &x1);
+        let x2 = axpy(&x0, 0.5 * h, &k2);
+        let k3 = self.derivative(t + 0.5 * h, &x2);
+        let x3 = axpy(&x0, h, &k3);
+        let k4 = self.derivative(t + h, &x3);
+        for j in 0..NX {
+            self.x[j] = x0[j] + h / 6.0 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j]);
+        }
+        self.t = t + h;
+        // A disabled amplifier's diodes stop conducting when the current
+        // reaches zero: the decay never overshoots into the other sign.
+        for i in 0..MAGNETS {
+            let before = x0[CURRENT + i];
+            let after = self.x[CURRENT + i];
+            if self.coil_is_freewheeling(i) && (before == 0.0 || after.signum() != before.signum())
+            {
+                self.x[CURRENT + i] = 0.0;
+            }
+        }
+        self.apply_holds();
+    }
+
+    fn coil_is_freewheeling(&self, i: usize) -> bool {
+        self.config.drive == Drive::Amplifier && !self.inputs.amplifier_enabled[i]
+    }
+
+    /// While a lateral release test holds the bogie, its lateral position is
+    /// fixed at the offset and its yaw at zero.
+    fn apply_holds(&mut self) {
+        if let Some(offset) = self.config.disturbances.lateral_hold_m(self.t) {
+            self.x[3] = offset;
+            self.x[4] = 0.0;
+            self.x[NQ + 3] = 0.0;
+            self.x[NQ + 4] = 0.0;
+        }
+    }
+
+    fn coords(&self, x: &StateVec, offset: usize) -> Coords {
+        let mut c = Coords {
+            heave: x[offset],
+            roll: x[offset + 1],
+            pitch: x[offset + 2],
+            lateral: x[offset + 3],
+            yaw: x[offset + 4],
+            modal: [0.0; MAX_MODES],
+        };
+        c.modal.copy_from_slice(&x[offset + 5..offset + NQ]);
+        c
+    }
+
+    /// The physics of one magnet: force laws, contacts, coil.
+    #[allow(clippy::too_many_arguments)]
+    fn magnet_eval(
+        &self,
+        i: usize,
+        gap: f64,
+        gap_rate: f64,
+        u: f64,
+        u_rate: f64,
+        current: f64,
+    ) -> MagnetEval {
+        let m = &self.model;
+        let z = gap.max(m.force_floor_gap_m);
+        let unsaturated_b = m.magnet.flux_density_t(current, z, u);
+        let saturation = m.magnet.saturation_factor(unsaturated_b);
+        // Force goes as B^2 (Eq. 2.57): saturation lowers it by the factor squared.
+        let force_factor = saturation * saturation;
+        let lift_n = m.magnet.lift_force_n(current, z, u) * force_factor;
+        let lateral_n = m.magnet.lateral_force_n(current, z, u) * force_factor
+            - m.eddy_lateral_damping_n_s_per_m * u_rate;
+        let inductance_h = m.magnet.inductance_h(z, u);
+        let on_skid = gap > m.resting_gap_m;
+        let on_rail = gap < 0.0;
+        let mut contact_down_n = 0.0;
+        if on_skid {
+            let push = m.skid_stiffness_n_per_m * (gap - m.resting_gap_m)
+                + m.skid_damping_n_s_per_m * gap_rate;
+            contact_down_n -= push.max(0.0);
+        }
+        if on_rail {
+            let push = -m.rail_stiffness_n_per_m * gap - m.rail_damping_n_s_per_m * gap_rate;
+            contact_down_n += push.max(0.0);
+        }
+        let (voltage_v, current_rate_a_s) = match self.config.drive {
+            Drive::IdealCurrent => (0.0, 0.0),
+            Drive::Amplifier => {
+                let v = if self.inputs.amplifier_enabled[i] {
+                    (m.amplifier_gain_v_per_a * (self.inputs.current_command_a[i] - current))
+                        .clamp(-m.bus_voltage_v, m.bus_voltage_v)
+                } else if current != 0.0 {
+                    -m.bus_voltage_v * current.signum()
+                } else {
+                    0.0
+                };
+                // Eq. 4.22 with the sign of ERRATA.md: L dI/dt = V - R I + L I z'/z.
+                let rate =
+                    (v - m.coil_resistance_ohm * current) / inductance_h + current * gap_rate / z;
+                (v, rate)
+            }
+        };
+        MagnetEval {
+            lift_n,
+            lateral_n,
+            down_force_n: contact_down_n - lift_n,
+            voltage_v,
+            current_rate_a_s,
+            flux_density_t: unsaturated_b * saturation,
+            inductance_h,
+            on_skid,
+            on_rail,
+        }
+    }
+
+    /// The state derivative at time `t`, and each magnet's evaluation.
+    fn derivative_and_magnets(&self, t: f64, x: &StateVec) -> (StateVec, [MagnetEval; MAGNETS]) {
+        let m = &self.model;
+        let d = &self.config.disturbances;
+        let pos = self.coords(x, 0);
+        let vel = self.coords(x, NQ);
+        let (rail_m, rail_rate) = d.rail_m(t);
+        let magnets: [MagnetEval; MAGNETS] = std::array::from_fn(|i| {
+            let gap = m.gap_m(i, &pos) - rail_m;
+            let gap_rate = m.gap_m(i, &vel) - rail_rate;
+            let u = m.lateral_m(i, &pos) + m.stagger_m[i];
+            let u_rate = m.lateral_m(i, &vel);
+            self.magnet_eval(i, gap, gap_rate, u, u_rate, x[CURRENT + i])
+        });
+
+        let mass = m.mass_kg + d.payload_kg(t);
+        let mut heave_f = mass * m.gravity_m_s2;
+        let mut roll_t = 0.0;
+        let mut pitch_t = 0.0;
+        let mut lateral_f = d.wind_force_n(t);
+        let mut yaw_t = 0.0;
+        let mut modal_f = [0.0; MAX_MODES];
+        for (i, e) in magnets.iter().enumerate() {
+            heave_f += e.down_force_n;
+            roll_t += m.magnet_y_m[i] * e.down_force_n;
+            pitch_t -= m.magnet_x_m[i] * e.down_force_n;
+            lateral_f += e.lateral_n;
+            yaw_t += m.magnet_x_m[i] * e.lateral_n;
+            for k in 0..m.modes {
+                modal_f[k] += m.mode_shape[k][i] * e.down_force_n;
+            }
+        }
+        let mut dx = [0.0; NX];
+        dx[..NQ].copy_from_slice(&x[NQ..2 * NQ]);
+        dx[NQ] = heave_f / mass;
+        dx[NQ + 1] = roll_t / m.inertia_roll_kg_m2;
+        dx[NQ + 2] = pitch_t / m.inertia_pitch_kg_m2;
+        if d.lateral_hold_m(t).is_none() {
+            dx[NQ + 3] = lateral_f / mass;
+            dx[NQ + 4] = yaw_t / m.inertia_yaw_kg_m2;
+        } else {
+            dx[3] = 0.0;
+            dx[4] = 0.0;
+        }
+        let zeta = m.mode_damping_ratio;
+        for k in 0..m.modes {
+            let w = m.mode_omega_rad_s[k];
+            // Eq. 4.14 with modal damping: q'' + 2 zeta w q' + w^2 q = Psi^T F.
+            dx[NQ + 5 + k] = modal_f[k] - 2.0 * zeta * w * vel.modal[k] - w * w * pos.modal[k];
+        }
+        for (i, e) in magnets.iter().enumerate() {
+            dx[CURRENT + i] = e.current_rate_a_s;
+        }
+        (dx, magnets)
+    }
+
+    fn derivative(&self, t: f64, x: &StateVec) -> StateVec {
+        self.derivative_and_magnets(t, x).0
+    }
+
+    fn update_truth(&mut self) {
+        let (dx, magnets) = self.derivative_and_magnets(self.t, &self.x);
+        let m = &self.model;
+        let pos = self.coords(&self.x, 0);
+        let vel = self.coords(&self.x, NQ);
+        let acc = self.coords(&dx, NQ);
+        let (rail_m, rail_rate) = self.config.disturbances.rail_m(self.t);
+        let mut truth = Truth {
+            time_s: self.t,
+            position: pos,
+            velocity: vel,
+            acceleration: acc,
+            magnets: [MagnetTruth::default(); MAGNETS],
+            rail_m,
+            wind_force_n: self.config.disturbances.wind_force_n(self.t),
+        };
+        for (i, e) in magnets.iter().enumerate() {
+            let was_on_rail = self.truth.magnets[i].on_rail;
+            truth.magnets[i] = MagnetTruth {
+                gap_m: m.gap_m(i, &pos) - rail_m,
+                gap_rate_m_s: m.gap_m(i, &vel) - rail_rate,
+                lateral_offset_m: m.lateral_m(i, &pos) + m.stagger_m[i],
+                current_a: self.x[CURRENT + i],
+                force_z_n: e.lift_n,
+                force_y_n: e.lateral_n,
+                flux_density_t: e.flux_density_t,
+                coil_voltage_v: e.voltage_v,
+                inductance_h: e.inductance_h,
+                accel_m_s2: m.gap_m(i, &acc),
+                on_skid: e.on_skid,
+                on_rail: e.on_rail,
+            };
+            if e.on_rail && !was_on_rail {
+                self.contacts.rail_contacts[i] += 1;
+                self.contacts.first_rail_contact_s.get_or_insert(self.t);
+            }
+        }
+        self.truth = truth;
+    }
+}
+
+fn axpy(x: &StateVec, a: f64, k: &StateVec) -> StateVec {
+    let mut out = [0.0; NX];
+    for j in 0..NX {
+        out[j] = x[j] + a * k[j];
+    }
+    out
+}

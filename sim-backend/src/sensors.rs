@@ -1,0 +1,162 @@
+//! The bogie's sensors as the DAQ sees them: each sensor's own curve from its
+//! quantity to volts, the anti-aliasing low-pass, seeded noise, and the ADC's
+//! clipping and 12-bit quantization. Gap sensors and accelerometers sit at the
+//! magnets, Hall sensors at the pole faces, the two lateral lasers at the
+//! front and rear stations, current monitors in the amplifiers.
+
+use maglev_calibration::BogieParams;
+use maglev_drivers::{AdcRange, InputScan, SignalIndex};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_pcg::Pcg64Mcg;
+
+use crate::butterworth::{Butterworth, FilterState};
+use crate::model::MAGNETS;
+use crate::plant::Truth;
+
+/// A sensor's true response: volts = offset + gain * quantity.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorCurve {
+    pub volts_at_zero: f64,
+    pub volts_per_si: f64,
+}
+
+impl SensorCurve {
+    /// The curve mapping `range_si` onto `output_v` linearly.
+    pub fn spanning(range_si: [f64; 2], output_v: [f64; 2]) -> Self {
+        let gain = (output_v[1] - output_v[0]) / (range_si[1] - range_si[0]);
+        Self {
+            volts_at_zero: output_v[0] - gain * range_si[0],
+            volts_per_si: gain,
+        }
+    }
+
+    pub fn volts(&self, si: f64) -> f64 {
+        self.volts_at_zero + self.volts_per_si * si
+    }
+}
+
+/// Number of simulated analog channels: 6 gaps, 2 lasers, 6 Hall, 6 accelerometers, 6 monitors.
+pub const CHANNELS: usize = 4 * MAGNETS + 2;
+
+const GAP: usize = 0;
+const LATERAL: usize = MAGNETS;
+const HALL: usize = MAGNETS + 2;
+const ACCEL: usize = 2 * MAGNETS + 2;
+const MONITOR: usize = 3 * MAGNETS + 2;
+
+/// The sensors' curves and noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorSet {
+    pub curve: [SensorCurve; CHANNELS],
+    /// Noise at the ADC input (V rms), in the filter's band.
+    pub noise_rms_v: [f64; CHANNELS],
+    /// Positions (x, m) of the lateral lasers.
+    pub lateral_x_m: [f64; 2],
+}
+
+impl SensorSet {
+    /// The parameter file's sensors, each exactly on its nominal curve.
+    pub fn nominal(p: &BogieParams) -> Self {
+        let s = &p.sensors;
+        let gap = SensorCurve::spanning(s.gap_sensor.range_m, s.gap_sensor.output_v);
+        let lateral = SensorCurve::spanning(s.lateral_sensor.range_m, s.lateral_sensor.output_v);
+        let hall = SensorCurve::spanning(s.hall_sensor.range_t, s.hall_sensor.output_v);
+        let accel = SensorCurve::spanning(s.accelerometer.range_m_s2, s.accelerometer.output_v);
+        let fs = p.amplifier.monitor_full_scale_a;
+        let monitor = SensorCurve::spanning([-fs, fs], [-10.0, 10.0]);
+        let mut curve = [gap; CHANNELS];
+        let mut noise = [0.0; CHANNELS];
+        for i in 0..MAGNETS {
+            curve[GAP + i] = gap;
+            noise[GAP + i] = s.gap_sensor.noise_rms_m * gap.volts_per_si.abs();
+            curve[HALL + i] = hall;
+            noise[HALL + i] = s.hall_sensor.noise_rms_t * hall.volts_per_si.abs();
+            curve[ACCEL + i] = accel;
+            noise[ACCEL + i] = s.accelerometer.noise_rms_m_s2 * accel.volts_per_si.abs();
+            curve[MONITOR + i] = monitor;
+        }
+        for j in 0..2 {
+            curve[LATERAL + j] = lateral;
+            noise[LATERAL + j] = s.lateral_sensor.noise_rms_m * lateral.volts_per_si.abs();
+        }
+        Self {
+            curve,
+            noise_rms_v: noise,
+            lateral_x_m: [s.lateral_sensor.x_m[0], s.lateral_sensor.x_m[1]],
+        }
+    }
+}
+
+/// The analog front end: from the true state to one scan of volts.
+#[derive(Debug, Clone)]
+pub struct SensorChain {
+    set: SensorSet,
+    filter: Butterworth,
+    state: [FilterState; CHANNELS],
+    adc: AdcRange,
+    rng: Pcg64Mcg,
+    settled: bool,
+}
+
+impl SensorChain {
+    pub fn new(p: &BogieParams, set: SensorSet, seed: u64) -> Self {
+        let aa = &p.sensors.anti_alias_filter;
+        Self {
+            set,
+            filter: Butterworth::low_pass(aa.order, aa.cutoff_hz, p.sensors.sample_rate_hz),
+            state: [FilterState::default(); CHANNELS],
+            adc: AdcRange::from_params(p),
+            rng: Pcg64Mcg::seed_from_u64(seed),
+            settled: false,
+        }
+    }
+
+    /// The physical quantity every channel senses.
+    fn quantities(&self, truth: &Truth) -> [f64; CHANNELS] {
+        let mut q = [0.0; CHANNELS];
+        for (i, m) in truth.magnets.iter().enumerate() {
+            q[GAP + i] = m.gap_m;
+            q[HALL + i] = m.flux_density_t;
+            q[ACCEL + i] = m.accel_m_s2;
+            q[MONITOR + i] = m.current_a;
+        }
+        for j in 0..2 {
+            q[LATERAL + j] = truth.position.lateral + truth.position.yaw * self.set.lateral_x_m[j];
+        }
+        q
+    }
+
+    /// Samples the sensors: every channel's volts at the ADC, in channel order
+    /// gap 1-6, lateral 1-2, Hall 1-6, accel 1-6, monitor 1-6.
+    pub fn sample(&mut self, truth: &Truth) -> [f64; CHANNELS] {
+        let q = self.quantities(truth);
+        let mut volts = [0.0; CHANNELS];
+        for c in 0..CHANNELS {
+            let analog = self.set.curve[c].volts(q[c]);
+            if !self.settled {
+                self.state[c] = FilterState::settled_at(&self.filter, analog);
+            }
+            let filtered = self.state[c].filter(&self.filter, analog);
+            let noise: f64 = StandardNormal.sample(&mut self.rng);
+            volts[c] = self
+                .adc
+                .quantize(filtered + self.set.noise_rms_v[c] * noise);
+        }
+        self.settled = true;
+        volts
+    }
+
+    /// Places sampled volts into a scan in the channel map's order.
+    pub fn place(volts: &[f64; CHANNELS], index: &SignalIndex, scan: &mut InputScan) {
+        for i in 0..MAGNETS {
+            scan.ai_v[index.gap[i]] = volts[GAP + i];
+            scan.ai_v[index.hall[i]] = volts[HALL + i];
+            scan.ai_v[index.accel[i]] = volts[ACCEL + i];
+            scan.ai_v[index.current_monitor[i]] = volts[MONITOR + i];
+        }
+        for j in 0..2 {
+            scan.ai_v[index.lateral[j]] = volts[LATERAL + j];
+        }
+    }
+}
