@@ -41,17 +41,38 @@ pub fn read_toml<T: DeserializeOwned>(path: &Path) -> Result<Loaded<T>, FileErro
 pub fn parse_toml<T: DeserializeOwned>(text: &str, origin: &Path) -> Result<T, FileError> {
     let deserializer = toml::Deserializer::new(text);
     serde_path_to_error::deserialize(deserializer).map_err(|e| {
-        let field = e.path().to_string();
-        let field = if field == "." { String::new() } else { field };
+        let path = e.path().to_string();
         let message = e.inner().message().trim().to_string();
+        let field = field_path(&path, &message);
         let location = e
             .inner()
             .span()
-            .map(|span| {
-                let line = text[..span.start.min(text.len())].lines().count().max(1);
-                format!(" (line {line})")
-            })
+            .map(|span| format!(" (line {})", line_of(text, span.start)))
             .unwrap_or_default();
         FileError::new(origin, field, "", format!("{message}{location}"))
     })
+}
+
+/// The dotted path of the field an error is about. serde reports a missing
+/// field at the table that lacks it; the path then names the field itself.
+fn field_path(path: &str, message: &str) -> String {
+    let path = if path == "." { "" } else { path };
+    let missing = message
+        .strip_prefix("missing field `")
+        .and_then(|rest| rest.split('`').next());
+    match missing {
+        Some(name) if path.is_empty() => name.to_string(),
+        Some(name) => format!("{path}.{name}"),
+        None => path.to_string(),
+    }
+}
+
+/// The 1-based line of byte offset `at` in `text`.
+fn line_of(text: &str, at: usize) -> usize {
+    let at = at.min(text.len());
+    text.as_bytes()[..at]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1
 }

@@ -347,7 +347,10 @@ impl BogieParams {
             m.max_continuous_current_a,
         );
         c.positive("magnet.max_peak_current_a", m.max_peak_current_a);
-        c.positive("magnet.saturation_flux_density_t", m.saturation_flux_density_t);
+        c.positive(
+            "magnet.saturation_flux_density_t",
+            m.saturation_flux_density_t,
+        );
         c.require(
             m.max_peak_current_a >= m.max_continuous_current_a,
             "magnet.max_peak_current_a",
@@ -409,7 +412,12 @@ impl BogieParams {
         c.positive("girder.mass_per_length_kg_m", gi.mass_per_length_kg_m);
         c.positive("girder.flexural_rigidity_n_m2", gi.flexural_rigidity_n_m2);
         c.non_negative("girder.damping_ratio", gi.damping_ratio);
-        c.require(gi.modes >= 1, "girder.modes", gi.modes, "must be at least 1");
+        c.require(
+            gi.modes >= 1,
+            "girder.modes",
+            gi.modes,
+            "must be at least 1",
+        );
 
         let d = &self.disturbances;
         for (i, speed) in d.girder_speeds_m_s.iter().enumerate() {

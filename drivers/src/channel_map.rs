@@ -8,7 +8,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-use maglev_calibration::{read_toml, Checker, FileError, Loaded};
+use maglev_calibration::{parse_toml, read_toml, Checker, FileError, Loaded};
 use serde::{Deserialize, Serialize};
 
 use crate::daq::{MAX_AI_CHANNELS, MAX_AO_CHANNELS, MAX_DIO_LINES};
@@ -46,6 +46,22 @@ pub enum DigitalInput {
     AmplifierFault,
 }
 
+impl DigitalInput {
+    /// The name the channel map file uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::EStop => "e_stop",
+            Self::AmplifierFault => "amplifier_fault",
+        }
+    }
+}
+
+impl fmt::Display for DigitalInput {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// A digital output line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -55,9 +71,28 @@ pub enum DigitalOutput {
     Heartbeat,
 }
 
+impl DigitalOutput {
+    /// The name the channel map file uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::AmplifierEnable => "amplifier_enable",
+            Self::Heartbeat => "heartbeat",
+        }
+    }
+}
+
+impl fmt::Display for DigitalOutput {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// `prefix` followed by a number from 1 to `max`, written as the bogie's
+/// labels write it (`gap_1`, not `gap_01` or `gap_+1`).
 fn parse_numbered(s: &str, prefix: &str, max: usize) -> Option<usize> {
-    let n: usize = s.strip_prefix(prefix)?.parse().ok()?;
-    (1..=max).contains(&n).then_some(n)
+    let digits = s.strip_prefix(prefix)?;
+    let n: usize = digits.parse().ok()?;
+    ((1..=max).contains(&n) && n.to_string() == digits).then_some(n)
 }
 
 impl FromStr for AnalogInput {
@@ -230,6 +265,7 @@ pub fn lab_channel_map_path() -> PathBuf {
 }
 
 impl ChannelMap {
+    /// Reads, validates and resolves a channel map file.
     pub fn load(path: &Path) -> Result<Loaded<Self>, FileError> {
         let loaded: Loaded<ChannelMapFile> = read_toml(path)?;
         let map = Self::resolve(loaded.value, path)?;
@@ -240,16 +276,23 @@ impl ChannelMap {
         })
     }
 
+    /// Parses, validates and resolves channel map text; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &Path) -> Result<Self, FileError> {
+        Self::resolve(parse_toml(text, origin)?, origin)
+    }
+
     /// Validates the file and resolves every signal to its index.
     pub fn resolve(file: ChannelMapFile, origin: &Path) -> Result<Self, FileError> {
         let mut c = Checker::new(origin);
-        let devices: BTreeSet<&str> = file.devices.iter().map(|d| d.name.as_str()).collect();
-        c.require(
-            devices.len() == file.devices.len(),
-            "devices",
-            format!("{} entries", file.devices.len()),
-            "device names must be unique",
-        );
+        let mut devices: BTreeSet<&str> = BTreeSet::new();
+        for (i, d) in file.devices.iter().enumerate() {
+            c.require(
+                devices.insert(d.name.as_str()),
+                &format!("devices[{i}].name"),
+                &d.name,
+                "is the name of another device",
+            );
+        }
         c.require(
             file.analog_inputs.len() <= MAX_AI_CHANNELS,
             "analog_inputs",
@@ -263,11 +306,16 @@ impl ChannelMap {
             "more analog outputs than a write carries",
         );
         c.require(
-            file.digital_inputs.len() <= MAX_DIO_LINES
-                && file.digital_outputs.len() <= MAX_DIO_LINES,
+            file.digital_inputs.len() <= MAX_DIO_LINES,
             "digital_inputs",
             file.digital_inputs.len(),
-            "more digital lines than a scan carries",
+            "more digital input lines than a scan carries",
+        );
+        c.require(
+            file.digital_outputs.len() <= MAX_DIO_LINES,
+            "digital_outputs",
+            file.digital_outputs.len(),
+            "more digital output lines than a write carries",
         );
         let mut addresses = BTreeSet::new();
         let mut analog_inputs = Vec::new();
@@ -344,7 +392,7 @@ impl ChannelMap {
             let hits: Vec<usize> = (0..file.digital_inputs.len())
                 .filter(|&k| file.digital_inputs[k].signal == signal)
                 .collect();
-            let k = one_index(origin, "digital_inputs", &format!("{signal:?}"), &hits)?;
+            let k = one_index(origin, "digital_inputs", signal.name(), &hits)?;
             Ok(Line {
                 bit: k as u32,
                 active_high: file.digital_inputs[k].active_high,
@@ -354,7 +402,7 @@ impl ChannelMap {
             let hits: Vec<usize> = (0..file.digital_outputs.len())
                 .filter(|&k| file.digital_outputs[k].signal == signal)
                 .collect();
-            let k = one_index(origin, "digital_outputs", &format!("{signal:?}"), &hits)?;
+            let k = one_index(origin, "digital_outputs", signal.name(), &hits)?;
             Ok(Line {
                 bit: k as u32,
                 active_high: file.digital_outputs[k].active_high,

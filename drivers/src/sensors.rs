@@ -48,8 +48,23 @@ impl AdcRange {
     /// What the converter returns for an input of `volts`: clipped to the
     /// range and truncated to a code, as a bipolar NI E-series ADC does.
     pub fn quantize(&self, volts: f64) -> f64 {
-        let code = ((volts - self.min_v) / self.step_v()).floor();
-        let code = code.clamp(0.0, self.max_code() as f64);
+        let top = self.max_code() as f64;
+        let mut code = ((volts - self.min_v) / self.step_v())
+            .floor()
+            .clamp(0.0, top);
+        // The division can land a hair below an exact level (which would make
+        // quantize(quantize(v)) one code lower): settle on the highest code
+        // whose level, computed as returned, is not above the input.
+        if code < top && self.level_v(code + 1.0) <= volts {
+            code += 1.0;
+        } else if code > 0.0 && self.level_v(code) > volts {
+            code -= 1.0;
+        }
+        self.level_v(code)
+    }
+
+    /// The voltage a code stands for.
+    fn level_v(&self, code: f64) -> f64 {
         self.min_v + code * self.step_v()
     }
 
