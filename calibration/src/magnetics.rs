@@ -31,14 +31,20 @@ pub struct MagnetModel {
     pub saturation_flux_density_t: f64,
 }
 
-/// The exponent of the saturation curve: sharp, so the laws of chapter 2 hold
-/// unchanged in the operating range. `saturation_factor` takes its 8th root
-/// by three square roots, so it must stay 8.
-const SATURATION_SHARPNESS: i32 = 8;
 
-/// `u atan u`, with its value at 0 handled by the formula itself.
-fn u_atan_u(u: f64) -> f64 {
-    u * u.atan()
+/// The terms of the laws at one (gap, offset), from [`MagnetModel::at`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MagnetPoint {
+    /// 1 / z^2.
+    pub inv_gap2: f64,
+    /// rho(y, z) of Eq. 2.20.
+    pub rho: f64,
+    /// epsilon(y, z) of Eq. 2.21.
+    pub epsilon: f64,
+    /// The bracket of Eq. 4.25 over z (1/m).
+    pub bracket_over_gap: f64,
+    /// L(z, y) (H).
+    pub inductance_h: f64,
 }
 
 impl MagnetModel {
@@ -54,15 +60,37 @@ impl MagnetModel {
         }
     }
 
+    /// The gap- and offset-dependent terms of every law at (z, y), with each
+    /// transcendental function evaluated once: one atan and two logs.
+    pub fn at(&self, gap_m: f64, lateral_m: f64) -> MagnetPoint {
+        let w = lateral_m / gap_m;
+        let atan_w = w.atan();
+        let fringe = 2.0 * gap_m / (PI * self.pole_width_m);
+        // The bracket of Eq. 2.31 / 4.25: 1 + 2z/(pi W) [1 + ln(1 + w^2)/2 - w atan w].
+        let bracket = 1.0 + fringe * (1.0 + 0.5 * (w * w).ln_1p() - w * atan_w);
+        let bracket_centred = 1.0 + fringe;
+        // Eq. 2.9, as printed: ln(1/z) with z in metres.
+        let eq2_9 = self.inductance_coeff * (self.pole_width_m / gap_m - 2.0 / PI * gap_m.ln());
+        MagnetPoint {
+            inv_gap2: 1.0 / (gap_m * gap_m),
+            // rho of Eq. 2.20: 1 + 2z/(pi W) (1 - w atan w).
+            rho: 1.0 + fringe * (1.0 - w * atan_w),
+            // epsilon of Eq. 2.21: 2z/(pi W) atan w.
+            epsilon: fringe * atan_w,
+            bracket_over_gap: bracket / gap_m,
+            // Eq. 2.9 times Eq. 2.31's lateral factor L231(z, y) / L231(z, 0).
+            inductance_h: eq2_9 * bracket / bracket_centred,
+        }
+    }
+
     /// rho(y, z) of Eq. 2.20: the fringing factor of the lift force.
     pub fn rho(&self, gap_m: f64, lateral_m: f64) -> f64 {
-        let u = lateral_m / gap_m;
-        1.0 + 2.0 / PI * gap_m / self.pole_width_m * (1.0 - u_atan_u(u))
+        self.at(gap_m, lateral_m).rho
     }
 
     /// epsilon(y, z) of Eq. 2.21: the fringing factor of the lateral force.
     pub fn epsilon(&self, gap_m: f64, lateral_m: f64) -> f64 {
-        2.0 / PI * gap_m / self.pole_width_m * (lateral_m / gap_m).atan()
+        self.at(gap_m, lateral_m).epsilon
     }
 
     /// mu0 N^2 I^2 L_m W_m / (4 z^2), the common factor of Eq. 2.20-2.21 (N).
@@ -72,40 +100,46 @@ impl MagnetModel {
 
     /// Lift force, Eq. 2.20 (N, towards the rail).
     pub fn lift_force_n(&self, current_a: f64, gap_m: f64, lateral_m: f64) -> f64 {
-        self.force_scale(current_a, gap_m) * self.rho(gap_m, lateral_m)
+        self.lift_at(&self.at(gap_m, lateral_m), current_a)
+    }
+
+    /// Lift force at a point already evaluated.
+    pub fn lift_at(&self, point: &MagnetPoint, current_a: f64) -> f64 {
+        self.force_coeff * current_a * current_a * point.inv_gap2 * point.rho
     }
 
     /// Lateral force on the magnet, Eq. 2.21 (N, in +y). It pulls the magnet
     /// back towards its rail's centre line: negative for a positive offset.
     pub fn lateral_force_n(&self, current_a: f64, gap_m: f64, lateral_m: f64) -> f64 {
-        -self.force_scale(current_a, gap_m) * self.epsilon(gap_m, lateral_m)
+        self.lateral_at(&self.at(gap_m, lateral_m), current_a)
+    }
+
+    /// Lateral force at a point already evaluated.
+    pub fn lateral_at(&self, point: &MagnetPoint, current_a: f64) -> f64 {
+        -self.force_coeff * current_a * current_a * point.inv_gap2 * point.epsilon
     }
 
     /// The current that makes the lift force `force_n` at this gap and
     /// offset: the exact inversion of Eq. 2.20 (A). Zero for no force.
     pub fn current_for_lift_a(&self, force_n: f64, gap_m: f64, lateral_m: f64) -> f64 {
-        let per_amp2 = self.force_scale(1.0, gap_m) * self.rho(gap_m, lateral_m);
-        (force_n.max(0.0) / per_amp2).sqrt()
-    }
-
-    /// The bracket of Eq. 2.31 / 4.25: `1 + 2z/(pi w) [1 + ln(1 + u^2)/2 - u atan u]`.
-    fn lateral_bracket(&self, gap_m: f64, lateral_m: f64) -> f64 {
-        let u = lateral_m / gap_m;
-        1.0 + 2.0 * gap_m / (PI * self.pole_width_m)
-            * (1.0 + 0.5 * (1.0 + u * u).ln() - u_atan_u(u))
+        let point = self.at(gap_m, lateral_m);
+        (force_n.max(0.0) / (self.force_coeff * point.inv_gap2 * point.rho)).sqrt()
     }
 
     /// Inductance (H): Eq. 2.9 for the gap, times Eq. 2.31's lateral factor
     /// `L231(z, y) / L231(z, 0)` (the model odu-bogie.toml names).
     pub fn inductance_h(&self, gap_m: f64, lateral_m: f64) -> f64 {
-        let eq2_9 =
-            self.inductance_coeff * (self.pole_width_m / gap_m + 2.0 / PI * (1.0 / gap_m).ln());
-        eq2_9 * self.lateral_bracket(gap_m, lateral_m) / self.lateral_bracket(gap_m, 0.0)
+        self.at(gap_m, lateral_m).inductance_h
     }
 
     /// Flux density at the pole face, Eq. 4.25 (T).
     pub fn flux_density_t(&self, current_a: f64, gap_m: f64, lateral_m: f64) -> f64 {
-        self.flux_coeff * current_a / gap_m * self.lateral_bracket(gap_m, lateral_m)
+        self.flux_density_at(&self.at(gap_m, lateral_m), current_a)
+    }
+
+    /// Flux density at a point already evaluated.
+    pub fn flux_density_at(&self, point: &MagnetPoint, current_a: f64) -> f64 {
+        self.flux_coeff * current_a * point.bracket_over_gap
     }
 
     /// The factor by which saturation lowers the flux density of Eq. 4.25:
@@ -115,9 +149,16 @@ impl MagnetModel {
     /// force (which goes as B^2, Eq. 2.57) by its square.
     pub fn saturation_factor(&self, flux_density_t: f64) -> f64 {
         let r = flux_density_t / self.saturation_flux_density_t;
-        let r8 = r.powi(SATURATION_SHARPNESS);
-        // (1 + r^8)^(-1/8) by three square roots: cheap on the plant's hot path.
-        1.0 / (1.0 + r8).sqrt().sqrt().sqrt()
+        let r2 = r * r;
+        let r4 = r2 * r2;
+        let r8 = r4 * r4;
+        if r8 < 1e-4 {
+            // The operating range: the binomial series to r^16, exact to 1e-13.
+            1.0 - r8 / 8.0 + 9.0 / 128.0 * r8 * r8
+        } else {
+            // (1 + r^8)^(-1/8) by three square roots.
+            1.0 / (1.0 + r8).sqrt().sqrt().sqrt()
+        }
     }
 
     /// Flux through the pole face, Phi = B A (Eq. 2.56 with Eq. 4.25), Wb.

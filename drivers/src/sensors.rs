@@ -49,9 +49,9 @@ impl AdcRange {
     /// range and truncated to a code, as a bipolar NI E-series ADC does.
     pub fn quantize(&self, volts: f64) -> f64 {
         let top = self.max_code() as f64;
-        let mut code = ((volts - self.min_v) / self.step_v())
-            .floor()
-            .clamp(0.0, top);
+        // Clamped to [0, top] first, truncation is the floor (and, unlike
+        // `floor`, needs no libm call on baseline x86-64).
+        let mut code = ((volts - self.min_v) / self.step_v()).clamp(0.0, top) as u32 as f64;
         // The division can land a hair below an exact level (which would make
         // quantize(quantize(v)) one code lower): settle on the highest code
         // whose level, computed as returned, is not above the input.

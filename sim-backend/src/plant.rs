@@ -131,20 +131,32 @@ pub struct Plant {
     inputs: PlantInputs,
     truth: Truth,
     contacts: ContactLog,
+    /// The magnets' forces at the present state, valid until it changes.
+    forces_now: AllForces,
 }
 
-/// Quantities of one magnet at one instant.
-struct MagnetEval {
+/// One magnet at one instant: everything that does not depend on the
+/// inputs, so the evaluation at the start of a step serves every input.
+#[derive(Debug, Clone, Copy, Default)]
+struct MagnetForces {
+    gap_m: f64,
+    gap_rate_m_s: f64,
+    lateral_offset_m: f64,
+    /// The gap the laws are evaluated at (held at the force floor).
+    law_gap_m: f64,
+    current_a: f64,
     lift_n: f64,
     lateral_n: f64,
+    /// Net downward force on the bogie at this station: contacts less lift.
     down_force_n: f64,
-    voltage_v: f64,
-    current_rate_a_s: f64,
     flux_density_t: f64,
     inductance_h: f64,
     on_skid: bool,
     on_rail: bool,
 }
+
+/// The forces of all magnets at one state and time.
+type AllForces = [MagnetForces; MAGNETS];
 
 impl Plant {
     pub fn new(model: BogieModel, config: PlantConfig) -> Self {
@@ -172,11 +184,13 @@ impl Plant {
             inputs: PlantInputs::default(),
             truth: Truth::default(),
             contacts: ContactLog::default(),
+            forces_now: [MagnetForces::default(); MAGNETS],
         };
         plant.apply_holds();
         if levitated {
             plant.settle_flexible_modes();
         }
+        plant.forces_now = plant.forces(plant.t, &plant.x);
         plant.update_truth();
         plant
     }
@@ -187,7 +201,8 @@ impl Plant {
     /// start then does not ring the modes.
     fn settle_flexible_modes(&mut self) {
         for _ in 0..50 {
-            let (dx, _) = self.derivative_and_magnets(self.t, &self.x);
+            let forces = self.forces(self.t, &self.x);
+            let dx = self.derivative(self.t, &self.x, &forces);
             for k in 0..self.model.modes {
                 let w2 = self.model.mode_omega_rad_s[k].powi(2);
                 self.x[5 + k] += dx[NQ + 5 + k] / w2;
@@ -235,13 +250,13 @@ impl Plant {
     fn rk4_step(&mut self, h: f64) {
         let t = self.t;
         let x0 = self.x;
-        let k1 = self.derivative(t, &x0);
+        let k1 = self.derivative(t, &x0, &self.forces_now);
         let x1 = axpy(&x0, 0.5 * h, &k1);
-        let k2 = self.derivative(t + 0.5 * h, &x1);
+        let k2 = self.derivative(t + 0.5 * h, &x1, &self.forces(t + 0.5 * h, &x1));
         let x2 = axpy(&x0, 0.5 * h, &k2);
-        let k3 = self.derivative(t + 0.5 * h, &x2);
+        let k3 = self.derivative(t + 0.5 * h, &x2, &self.forces(t + 0.5 * h, &x2));
         let x3 = axpy(&x0, h, &k3);
-        let k4 = self.derivative(t + h, &x3);
+        let k4 = self.derivative(t + h, &x3, &self.forces(t + h, &x3));
         for j in 0..NX {
             self.x[j] = x0[j] + h / 6.0 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j]);
         }
@@ -257,6 +272,7 @@ impl Plant {
             }
         }
         self.apply_holds();
+        self.forces_now = self.forces(self.t, &self.x);
     }
 
     fn coil_is_freewheeling(&self, i: usize) -> bool {
@@ -287,84 +303,84 @@ impl Plant {
         c
     }
 
-    /// The physics of one magnet: force laws, contacts, coil.
-    #[allow(clippy::too_many_arguments)]
-    fn magnet_eval(
-        &self,
-        i: usize,
-        gap: f64,
-        gap_rate: f64,
-        u: f64,
-        u_rate: f64,
-        current: f64,
-    ) -> MagnetEval {
+    /// The physics of one magnet apart from its coil: force laws with
+    /// saturation, eddy damping, contacts.
+    fn magnet_forces(&self, gap: f64, gap_rate: f64, u: f64, u_rate: f64, current: f64) -> MagnetForces {
         let m = &self.model;
         let z = gap.max(m.force_floor_gap_m);
-        let unsaturated_b = m.magnet.flux_density_t(current, z, u);
+        let point = m.magnet.at(z, u);
+        let unsaturated_b = m.magnet.flux_density_at(&point, current);
         let saturation = m.magnet.saturation_factor(unsaturated_b);
         // Force goes as B^2 (Eq. 2.57): saturation lowers it by the factor squared.
         let force_factor = saturation * saturation;
-        let lift_n = m.magnet.lift_force_n(current, z, u) * force_factor;
-        let lateral_n = m.magnet.lateral_force_n(current, z, u) * force_factor
-            - m.eddy_lateral_damping_n_s_per_m * u_rate;
-        let inductance_h = m.magnet.inductance_h(z, u);
+        let lift_n = m.magnet.lift_at(&point, current) * force_factor;
+        let lateral_n =
+            m.magnet.lateral_at(&point, current) * force_factor - m.eddy_lateral_damping_n_s_per_m * u_rate;
         let on_skid = gap > m.resting_gap_m;
         let on_rail = gap < 0.0;
         let mut contact_down_n = 0.0;
         if on_skid {
-            let push = m.skid_stiffness_n_per_m * (gap - m.resting_gap_m)
-                + m.skid_damping_n_s_per_m * gap_rate;
+            let push = m.skid_stiffness_n_per_m * (gap - m.resting_gap_m) + m.skid_damping_n_s_per_m * gap_rate;
             contact_down_n -= push.max(0.0);
         }
         if on_rail {
             let push = -m.rail_stiffness_n_per_m * gap - m.rail_damping_n_s_per_m * gap_rate;
             contact_down_n += push.max(0.0);
         }
-        let (voltage_v, current_rate_a_s) = match self.config.drive {
-            Drive::IdealCurrent => (0.0, 0.0),
-            Drive::Amplifier => {
-                let v = if self.inputs.amplifier_enabled[i] {
-                    (m.amplifier_gain_v_per_a * (self.inputs.current_command_a[i] - current))
-                        .clamp(-m.bus_voltage_v, m.bus_voltage_v)
-                } else if current != 0.0 {
-                    -m.bus_voltage_v * current.signum()
-                } else {
-                    0.0
-                };
-                // Eq. 4.22 with the sign of ERRATA.md: L dI/dt = V - R I + L I z'/z.
-                let rate =
-                    (v - m.coil_resistance_ohm * current) / inductance_h + current * gap_rate / z;
-                (v, rate)
-            }
-        };
-        MagnetEval {
+        MagnetForces {
+            gap_m: gap,
+            gap_rate_m_s: gap_rate,
+            lateral_offset_m: u,
+            law_gap_m: z,
+            current_a: current,
             lift_n,
             lateral_n,
             down_force_n: contact_down_n - lift_n,
-            voltage_v,
-            current_rate_a_s,
             flux_density_t: unsaturated_b * saturation,
-            inductance_h,
+            inductance_h: point.inductance_h,
             on_skid,
             on_rail,
         }
     }
 
-    /// The state derivative at time `t`, and each magnet's evaluation.
-    fn derivative_and_magnets(&self, t: f64, x: &StateVec) -> (StateVec, [MagnetEval; MAGNETS]) {
+    /// Every magnet's forces at state `x` and time `t`.
+    fn forces(&self, t: f64, x: &StateVec) -> AllForces {
         let m = &self.model;
-        let d = &self.config.disturbances;
         let pos = self.coords(x, 0);
         let vel = self.coords(x, NQ);
-        let (rail_m, rail_rate) = d.rail_m(t);
-        let magnets: [MagnetEval; MAGNETS] = std::array::from_fn(|i| {
+        let (rail_m, rail_rate) = self.config.disturbances.rail_m(t);
+        std::array::from_fn(|i| {
             let gap = m.gap_m(i, &pos) - rail_m;
             let gap_rate = m.gap_m(i, &vel) - rail_rate;
             let u = m.lateral_m(i, &pos) + m.stagger_m[i];
-            let u_rate = m.lateral_m(i, &vel);
-            self.magnet_eval(i, gap, gap_rate, u, u_rate, x[CURRENT + i])
-        });
+            self.magnet_forces(gap, gap_rate, u, m.lateral_m(i, &vel), x[CURRENT + i])
+        })
+    }
 
+    /// The voltage the amplifier puts on coil i, and the coil current's rate.
+    fn coil(&self, i: usize, f: &MagnetForces) -> (f64, f64) {
+        let m = &self.model;
+        if self.config.drive == Drive::IdealCurrent {
+            return (0.0, 0.0);
+        }
+        let current = f.current_a;
+        let v = if self.inputs.amplifier_enabled[i] {
+            (m.amplifier_gain_v_per_a * (self.inputs.current_command_a[i] - current))
+                .clamp(-m.bus_voltage_v, m.bus_voltage_v)
+        } else if current != 0.0 {
+            -m.bus_voltage_v * current.signum()
+        } else {
+            0.0
+        };
+        // Eq. 4.22 with the sign of ERRATA.md: L dI/dt = V - R I + L I z'/z.
+        let rate = (v - m.coil_resistance_ohm * current) / f.inductance_h + current * f.gap_rate_m_s / f.law_gap_m;
+        (v, rate)
+    }
+
+    /// The state derivative at time `t` given the magnets' forces there.
+    fn derivative(&self, t: f64, x: &StateVec, forces: &AllForces) -> StateVec {
+        let m = &self.model;
+        let d = &self.config.disturbances;
         let mass = m.mass_kg + d.payload_kg(t);
         let mut heave_f = mass * m.gravity_m_s2;
         let mut roll_t = 0.0;
@@ -372,14 +388,14 @@ impl Plant {
         let mut lateral_f = d.wind_force_n(t);
         let mut yaw_t = 0.0;
         let mut modal_f = [0.0; MAX_MODES];
-        for (i, e) in magnets.iter().enumerate() {
-            heave_f += e.down_force_n;
-            roll_t += m.magnet_y_m[i] * e.down_force_n;
-            pitch_t -= m.magnet_x_m[i] * e.down_force_n;
-            lateral_f += e.lateral_n;
-            yaw_t += m.magnet_x_m[i] * e.lateral_n;
+        for (i, f) in forces.iter().enumerate() {
+            heave_f += f.down_force_n;
+            roll_t += m.magnet_y_m[i] * f.down_force_n;
+            pitch_t -= m.magnet_x_m[i] * f.down_force_n;
+            lateral_f += f.lateral_n;
+            yaw_t += m.magnet_x_m[i] * f.lateral_n;
             for k in 0..m.modes {
-                modal_f[k] += m.mode_shape[k][i] * e.down_force_n;
+                modal_f[k] += m.mode_shape[k][i] * f.down_force_n;
             }
         }
         let mut dx = [0.0; NX];
@@ -398,51 +414,43 @@ impl Plant {
         for k in 0..m.modes {
             let w = m.mode_omega_rad_s[k];
             // Eq. 4.14 with modal damping: q'' + 2 zeta w q' + w^2 q = Psi^T F.
-            dx[NQ + 5 + k] = modal_f[k] - 2.0 * zeta * w * vel.modal[k] - w * w * pos.modal[k];
+            dx[NQ + 5 + k] = modal_f[k] - 2.0 * zeta * w * x[NQ + 5 + k] - w * w * x[5 + k];
         }
-        for (i, e) in magnets.iter().enumerate() {
-            dx[CURRENT + i] = e.current_rate_a_s;
+        for (i, f) in forces.iter().enumerate() {
+            dx[CURRENT + i] = self.coil(i, f).1;
         }
-        (dx, magnets)
-    }
-
-    fn derivative(&self, t: f64, x: &StateVec) -> StateVec {
-        self.derivative_and_magnets(t, x).0
+        dx
     }
 
     fn update_truth(&mut self) {
-        let (dx, magnets) = self.derivative_and_magnets(self.t, &self.x);
+        let forces = self.forces_now;
+        let dx = self.derivative(self.t, &self.x, &forces);
         let m = &self.model;
-        let pos = self.coords(&self.x, 0);
-        let vel = self.coords(&self.x, NQ);
-        let acc = self.coords(&dx, NQ);
-        let (rail_m, rail_rate) = self.config.disturbances.rail_m(self.t);
         let mut truth = Truth {
             time_s: self.t,
-            position: pos,
-            velocity: vel,
-            acceleration: acc,
+            position: self.coords(&self.x, 0),
+            velocity: self.coords(&self.x, NQ),
+            acceleration: self.coords(&dx, NQ),
             magnets: [MagnetTruth::default(); MAGNETS],
-            rail_m,
+            rail_m: self.config.disturbances.rail_m(self.t).0,
             wind_force_n: self.config.disturbances.wind_force_n(self.t),
         };
-        for (i, e) in magnets.iter().enumerate() {
-            let was_on_rail = self.truth.magnets[i].on_rail;
+        for (i, f) in forces.iter().enumerate() {
             truth.magnets[i] = MagnetTruth {
-                gap_m: m.gap_m(i, &pos) - rail_m,
-                gap_rate_m_s: m.gap_m(i, &vel) - rail_rate,
-                lateral_offset_m: m.lateral_m(i, &pos) + m.stagger_m[i],
-                current_a: self.x[CURRENT + i],
-                force_z_n: e.lift_n,
-                force_y_n: e.lateral_n,
-                flux_density_t: e.flux_density_t,
-                coil_voltage_v: e.voltage_v,
-                inductance_h: e.inductance_h,
-                accel_m_s2: m.gap_m(i, &acc),
-                on_skid: e.on_skid,
-                on_rail: e.on_rail,
+                gap_m: f.gap_m,
+                gap_rate_m_s: f.gap_rate_m_s,
+                lateral_offset_m: f.lateral_offset_m,
+                current_a: f.current_a,
+                force_z_n: f.lift_n,
+                force_y_n: f.lateral_n,
+                flux_density_t: f.flux_density_t,
+                coil_voltage_v: self.coil(i, f).0,
+                inductance_h: f.inductance_h,
+                accel_m_s2: m.gap_m(i, &truth.acceleration),
+                on_skid: f.on_skid,
+                on_rail: f.on_rail,
             };
-            if e.on_rail && !was_on_rail {
+            if f.on_rail && !self.truth.magnets[i].on_rail {
                 self.contacts.rail_contacts[i] += 1;
                 self.contacts.first_rail_contact_s.get_or_insert(self.t);
             }
