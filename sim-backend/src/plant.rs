@@ -133,6 +133,9 @@ pub struct Plant {
     contacts: ContactLog,
     /// The magnets' forces at the present state, valid until it changes.
     forces_now: AllForces,
+    /// The sign of each coil current at the start of the present step: a
+    /// freewheeling coil sees the bus against that sign for the whole step.
+    freewheel_sign: [f64; MAGNETS],
 }
 
 /// One magnet at one instant: everything that does not depend on the
@@ -185,6 +188,7 @@ impl Plant {
             truth: Truth::default(),
             contacts: ContactLog::default(),
             forces_now: [MagnetForces::default(); MAGNETS],
+            freewheel_sign: [0.0; MAGNETS],
         };
         plant.apply_holds();
         if levitated {
@@ -250,6 +254,10 @@ impl Plant {
     fn rk4_step(&mut self, h: f64) {
         let t = self.t;
         let x0 = self.x;
+        for i in 0..MAGNETS {
+            let current = x0[CURRENT + i];
+            self.freewheel_sign[i] = if current == 0.0 { 0.0 } else { current.signum() };
+        }
         let k1 = self.derivative(t, &x0, &self.forces_now);
         let x1 = axpy(&x0, 0.5 * h, &k1);
         let k2 = self.derivative(t + 0.5 * h, &x1, &self.forces(t + 0.5 * h, &x1));
@@ -367,10 +375,8 @@ impl Plant {
         let v = if self.inputs.amplifier_enabled[i] {
             (m.amplifier_gain_v_per_a * (self.inputs.current_command_a[i] - current))
                 .clamp(-m.bus_voltage_v, m.bus_voltage_v)
-        } else if current != 0.0 {
-            -m.bus_voltage_v * current.signum()
         } else {
-            0.0
+            -m.bus_voltage_v * self.freewheel_sign[i]
         };
         // Eq. 4.22 with the sign of ERRATA.md: L dI/dt = V - R I + L I z'/z.
         let rate = (v - m.coil_resistance_ohm * current) / f.inductance_h + current * f.gap_rate_m_s / f.law_gap_m;

@@ -1,1 +1,186 @@
+//! Open-loop scenarios: the plant driven by constant or scripted coil
+//! currents or amplifier commands, with disturbances, written to CSV. This is
+//! how the physics is checked apart from any controller (format in README.md).
 
+use std::io::Write;
+use std::path::Path;
+
+use maglev_calibration::{parse_toml, BogieParams, Checker, FileError};
+use serde::{Deserialize, Serialize};
+
+use crate::disturbance::Disturbances;
+use crate::model::{BogieModel, StaggerLayout, MAGNETS};
+use crate::plant::{Drive, InitialState, Plant, PlantConfig, PlantInputs};
+
+/// One change of the inputs at a given time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputStep {
+    pub time_s: f64,
+    /// Coil currents (ideal current drive) or current commands (amplifier drive), A.
+    pub current_a: [f64; MAGNETS],
+    #[serde(default = "all_enabled")]
+    pub amplifier_enabled: bool,
+}
+
+fn all_enabled() -> bool {
+    true
+}
+
+fn default_substeps() -> usize {
+    1
+}
+
+/// A scenario file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub duration_s: f64,
+    pub output_rate_hz: f64,
+    pub drive: Drive,
+    pub stagger: StaggerLayout,
+    #[serde(default = "default_substeps")]
+    pub substeps: usize,
+    pub initial: InitialState,
+    /// The inputs from t = 0, then each step in time order.
+    pub inputs: Vec<InputStep>,
+    #[serde(default)]
+    pub disturbances: Disturbances,
+}
+
+impl Scenario {
+    pub fn load(path: &Path) -> Result<Self, FileError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| FileError::whole_file(path, format!("cannot read the file: {e}")))?;
+        let scenario: Self = parse_toml(&text, path)?;
+        scenario.validate(path)?;
+        Ok(scenario)
+    }
+
+    pub fn validate(&self, file: &Path) -> Result<(), FileError> {
+        let mut c = Checker::new(file);
+        c.positive("duration_s", self.duration_s);
+        c.positive("output_rate_hz", self.output_rate_hz);
+        c.require(
+            (1..=64).contains(&self.substeps),
+            "substeps",
+            self.substeps,
+            "must be from 1 to 64",
+        );
+        c.require(
+            self.inputs.first().is_some_and(|s| s.time_s == 0.0),
+            "inputs",
+            self.inputs.first().map_or("none".to_string(), |s| format!("first at {} s", s.time_s)),
+            "the first input step must be at time_s = 0",
+        );
+        for (k, step) in self.inputs.iter().enumerate() {
+            c.require(
+                step.current_a.iter().all(|i| i.is_finite()),
+                &format!("inputs[{k}].current_a"),
+                format!("{:?}", step.current_a),
+                "must be finite",
+            );
+            if k > 0 {
+                c.require(
+                    step.time_s > self.inputs[k - 1].time_s,
+                    &format!("inputs[{k}].time_s"),
+                    step.time_s,
+                    "input steps must be in increasing time order",
+                );
+            }
+        }
+        if let InitialState::Levitated { gap_m, .. } = self.initial {
+            c.require(
+                gap_m > 0.0 && gap_m.is_finite(),
+                "initial.gap_m",
+                gap_m,
+                "must be a positive gap",
+            );
+        }
+        c.finish()
+    }
+}
+
+/// The CSV header: unit-suffixed names.
+pub fn csv_header() -> String {
+    let mut cols: Vec<String> = ["time_s", "heave_m", "lateral_m", "roll_rad", "pitch_rad", "yaw_rad"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    for name in ["gap", "current", "force_z", "force_y", "b"] {
+        let unit = match name {
+            "gap" => "m",
+            "current" => "a",
+            "b" => "t",
+            _ => "n",
+        };
+        cols.extend((1..=MAGNETS).map(|i| format!("{name}_{i}_{unit}")));
+    }
+    cols.push("rail_contacts".to_string());
+    cols.join(",")
+}
+
+/// Runs `scenario` on the bogie of `params` and writes one CSV row per output
+/// interval (and one at t = 0). Returns the number of rows written.
+pub fn run_open_loop(params: &BogieParams, scenario: &Scenario, out: &mut impl Write) -> std::io::Result<usize> {
+    let model = BogieModel::new(params, scenario.stagger)
+        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e.to_string()))?;
+    let period_s = 1.0 / params.sensors.sample_rate_hz;
+    let mut plant = Plant::new(
+        model,
+        PlantConfig {
+            drive: scenario.drive,
+            substeps: scenario.substeps,
+            period_s,
+            initial: scenario.initial,
+            disturbances: scenario.disturbances,
+        },
+    );
+    writeln!(out, "{}", csv_header())?;
+    let periods = (scenario.duration_s / period_s).round() as u64;
+    let every = ((1.0 / scenario.output_rate_hz) / period_s).round().max(1.0) as u64;
+    let mut next_step = 0;
+    let mut rows = 0;
+    for k in 0..=periods {
+        let t = k as f64 * period_s;
+        while next_step < scenario.inputs.len() && scenario.inputs[next_step].time_s <= t + 0.5 * period_s {
+            let step = &scenario.inputs[next_step];
+            plant.set_inputs(&PlantInputs {
+                current_command_a: step.current_a,
+                amplifier_enabled: [step.amplifier_enabled; MAGNETS],
+            });
+            next_step += 1;
+        }
+        if k % every == 0 {
+            write_row(out, &plant)?;
+            rows += 1;
+        }
+        if k < periods {
+            plant.advance();
+        }
+    }
+    Ok(rows)
+}
+
+fn write_row(out: &mut impl Write, plant: &Plant) -> std::io::Result<()> {
+    let t = plant.truth();
+    let p = &t.position;
+    write!(out, "{:.6},{:e},{:e},{:e},{:e},{:e}", t.time_s, p.heave, p.lateral, p.roll, p.pitch, p.yaw)?;
+    for m in &t.magnets {
+        write!(out, ",{:e}", m.gap_m)?;
+    }
+    for m in &t.magnets {
+        write!(out, ",{:e}", m.current_a)?;
+    }
+    for m in &t.magnets {
+        write!(out, ",{:e}", m.force_z_n)?;
+    }
+    for m in &t.magnets {
+        write!(out, ",{:e}", m.force_y_n)?;
+    }
+    for m in &t.magnets {
+        write!(out, ",{:e}", m.flux_density_t)?;
+    }
+    let contacts: u32 = plant.contacts().rail_contacts.iter().sum();
+    writeln!(out, ",{contacts}")
+}
