@@ -81,9 +81,10 @@ fn run(p: &BogieParams, map: &ChannelMap, substeps: usize, feedback: Feedback, r
     for _ in 0..ticks {
         daq.read_scan(&mut scan).expect("sim read");
         for i in 0..MAGNETS {
-            let gap = models.gap[i]
-                .to_si(scan.ai_v[ix.gap[i]])
-                .unwrap_or(last_gap[i]);
+            let gap = match feedback {
+                Feedback::Sensors => models.gap[i].to_si(scan.ai_v[ix.gap[i]]).unwrap_or(last_gap[i]),
+                Feedback::TrueGaps => daq.plant().truth().magnets[i].gap_m,
+            };
             rate[i] += alpha * ((gap - last_gap[i]) / period_s - rate[i]);
             last_gap[i] = gap;
             let error = gap - p.gap.nominal_m;
