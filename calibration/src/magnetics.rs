@@ -31,6 +31,35 @@ pub struct MagnetModel {
     pub saturation_flux_density_t: f64,
 }
 
+/// How far (relative gap change, and change of y/z) [`MagnetModel::at_near`]
+/// expands around an anchor before it evaluates exactly.
+pub const ANCHOR_REACH: f64 = 1e-2;
+/// How far an anchor may fall behind before a user should take a new one.
+pub const ANCHOR_REFRESH: f64 = 1e-3;
+
+/// `ln(1 + x)` for |x| <= 1e-2 by its series to x^6 (error below 2e-15).
+fn ln1p_small(x: f64) -> f64 {
+    x * (1.0 - x * (0.5 - x * (1.0 / 3.0 - x * (0.25 - x * (0.2 - x / 6.0)))))
+}
+
+/// `atan(x)` for |x| <= 1e-2 by its series to x^7 (error below 1e-18).
+fn atan_small(x: f64) -> f64 {
+    let x2 = x * x;
+    x * (1.0 - x2 * (1.0 / 3.0 - x2 * (0.2 - x2 / 7.0)))
+}
+
+/// The transcendental terms of the laws at one (gap, offset): an expansion
+/// point for [`MagnetModel::at_near`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MagnetAnchor {
+    gap_m: f64,
+    inv_gap: f64,
+    w: f64,
+    atan_w: f64,
+    ln1p_w2: f64,
+    inv_one_plus_w2: f64,
+    ln_gap: f64,
+}
 
 /// The terms of the laws at one (gap, offset), from [`MagnetModel::at`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -63,21 +92,78 @@ impl MagnetModel {
     /// The gap- and offset-dependent terms of every law at (z, y), with each
     /// transcendental function evaluated once: one atan and two logs.
     pub fn at(&self, gap_m: f64, lateral_m: f64) -> MagnetPoint {
-        let w = lateral_m / gap_m;
-        let atan_w = w.atan();
+        self.at_anchor(&self.anchor(gap_m, lateral_m))
+    }
+
+    /// The transcendental terms at (z, y), to evaluate there or near there.
+    pub fn anchor(&self, gap_m: f64, lateral_m: f64) -> MagnetAnchor {
+        let inv_gap = 1.0 / gap_m;
+        let w = lateral_m * inv_gap;
+        MagnetAnchor {
+            gap_m,
+            inv_gap,
+            w,
+            atan_w: w.atan(),
+            ln1p_w2: (w * w).ln_1p(),
+            inv_one_plus_w2: 1.0 / (1.0 + w * w),
+            ln_gap: gap_m.ln(),
+        }
+    }
+
+    /// The terms at the anchor itself.
+    pub fn at_anchor(&self, a: &MagnetAnchor) -> MagnetPoint {
+        self.point(a.gap_m, a.inv_gap, a.w, a.atan_w, a.ln1p_w2, a.ln_gap)
+    }
+
+    /// The terms at (z, y) near `anchor`, from series in the distance to it
+    /// (no transcendental calls): `ln z = ln z0 + ln(1 + r)`, `atan w = atan w0 +
+    /// atan((w - w0) / (1 + w w0))`, `ln(1 + w^2) = ln(1 + w0^2) + ln(1 + s)`,
+    /// each small argument's series taken far enough that the result agrees with
+    /// [`Self::at`] to about 1e-13. Farther than [`ANCHOR_REACH`] it evaluates exactly.
+    pub fn at_near(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> MagnetPoint {
+        let r = (gap_m - a.gap_m) * a.inv_gap;
+        let inv_gap = 1.0 / gap_m;
+        let w = lateral_m * inv_gap;
+        let d = (w - a.w) / (1.0 + w * a.w);
+        let s = (w - a.w) * (w + a.w) * a.inv_one_plus_w2;
+        if !(r.abs() <= ANCHOR_REACH && d.abs() <= ANCHOR_REACH && s.abs() <= ANCHOR_REACH) {
+            return self.at(gap_m, lateral_m);
+        }
+        let atan_w = a.atan_w + atan_small(d);
+        let ln1p_w2 = a.ln1p_w2 + ln1p_small(s);
+        let ln_gap = a.ln_gap + ln1p_small(r);
+        self.point(gap_m, inv_gap, w, atan_w, ln1p_w2, ln_gap)
+    }
+
+    /// Whether `anchor` is still close enough to (z, y) to serve the steps to come.
+    pub fn anchor_is_fresh(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> bool {
+        let r = (gap_m - a.gap_m) * a.inv_gap;
+        let dw = lateral_m / gap_m - a.w;
+        r.abs() <= ANCHOR_REFRESH && dw.abs() <= ANCHOR_REFRESH
+    }
+
+    fn point(
+        &self,
+        gap_m: f64,
+        inv_gap: f64,
+        w: f64,
+        atan_w: f64,
+        ln1p_w2: f64,
+        ln_gap: f64,
+    ) -> MagnetPoint {
         let fringe = 2.0 * gap_m / (PI * self.pole_width_m);
         // The bracket of Eq. 2.31 / 4.25: 1 + 2z/(pi W) [1 + ln(1 + w^2)/2 - w atan w].
-        let bracket = 1.0 + fringe * (1.0 + 0.5 * (w * w).ln_1p() - w * atan_w);
+        let bracket = 1.0 + fringe * (1.0 + 0.5 * ln1p_w2 - w * atan_w);
         let bracket_centred = 1.0 + fringe;
         // Eq. 2.9, as printed: ln(1/z) with z in metres.
-        let eq2_9 = self.inductance_coeff * (self.pole_width_m / gap_m - 2.0 / PI * gap_m.ln());
+        let eq2_9 = self.inductance_coeff * (self.pole_width_m * inv_gap - 2.0 / PI * ln_gap);
         MagnetPoint {
-            inv_gap2: 1.0 / (gap_m * gap_m),
+            inv_gap2: inv_gap * inv_gap,
             // rho of Eq. 2.20: 1 + 2z/(pi W) (1 - w atan w).
             rho: 1.0 + fringe * (1.0 - w * atan_w),
             // epsilon of Eq. 2.21: 2z/(pi W) atan w.
             epsilon: fringe * atan_w,
-            bracket_over_gap: bracket / gap_m,
+            bracket_over_gap: bracket * inv_gap,
             // Eq. 2.9 times Eq. 2.31's lateral factor L231(z, y) / L231(z, 0).
             inductance_h: eq2_9 * bracket / bracket_centred,
         }
@@ -152,9 +238,11 @@ impl MagnetModel {
         let r2 = r * r;
         let r4 = r2 * r2;
         let r8 = r4 * r4;
-        if r8 < 1e-4 {
-            // The operating range: the binomial series to r^16, exact to 1e-13.
-            1.0 - r8 / 8.0 + 9.0 / 128.0 * r8 * r8
+        if r8 < 1e-2 {
+            // The operating range (B < 0.9 B_sat): the binomial series of
+            // (1 + x)^(-1/8) to x^4, exact to 4e-12.
+            1.0 - r8
+                * (1.0 / 8.0 - r8 * (9.0 / 128.0 - r8 * (51.0 / 1024.0 - r8 * 1275.0 / 32768.0)))
         } else {
             // (1 + r^8)^(-1/8) by three square roots.
             1.0 / (1.0 + r8).sqrt().sqrt().sqrt()

@@ -260,3 +260,40 @@ fn lateral_stiffness_at_the_centre_is_2_fz_over_pi_w_rho() {
         "k_y at the six-magnet point (N/m)",
     );
 }
+
+#[test]
+fn evaluation_near_an_anchor_agrees_with_the_exact_laws() {
+    let p = maglev_calibration::BogieParams::odu_bogie().unwrap();
+    let m = maglev_calibration::MagnetModel::new(&p.magnet);
+    for (z0, y0) in [
+        (0.010, 0.0),
+        (0.010, 0.0075),
+        (0.0095, -0.015),
+        (0.019, 0.002),
+        (0.002, 0.015),
+    ] {
+        let anchor = m.anchor(z0, y0);
+        for (dz, dy) in [
+            (0.0, 0.0),
+            (1e-6, 0.0),
+            (-5e-6, 2e-6),
+            (9e-5 * z0 / 0.01, -3e-5),
+            (3e-4, 3e-4),
+        ] {
+            let near = m.at_near(&anchor, z0 + dz, y0 + dy);
+            let exact = m.at(z0 + dz, y0 + dy);
+            for (a, b) in [
+                (near.rho, exact.rho),
+                (near.epsilon, exact.epsilon),
+                (near.inductance_h, exact.inductance_h),
+                (near.bracket_over_gap, exact.bracket_over_gap),
+                (near.inv_gap2, exact.inv_gap2),
+            ] {
+                assert!(
+                    (a - b).abs() <= 1e-12 * b.abs().max(1e-3),
+                    "at z0 {z0} y0 {y0} + ({dz}, {dy}): {a} vs {b}"
+                );
+            }
+        }
+    }
+}

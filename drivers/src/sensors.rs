@@ -48,24 +48,18 @@ impl AdcRange {
     /// What the converter returns for an input of `volts`: clipped to the
     /// range and truncated to a code, as a bipolar NI E-series ADC does.
     pub fn quantize(&self, volts: f64) -> f64 {
-        let top = self.max_code() as f64;
-        // Clamped to [0, top] first, truncation is the floor (and, unlike
-        // `floor`, needs no libm call on baseline x86-64).
-        let mut code = ((volts - self.min_v) / self.step_v()).clamp(0.0, top) as u32 as f64;
-        // The division can land a hair below an exact level (which would make
-        // quantize(quantize(v)) one code lower): settle on the highest code
-        // whose level, computed as returned, is not above the input.
-        if code < top && self.level_v(code + 1.0) <= volts {
-            code += 1.0;
-        } else if code > 0.0 && self.level_v(code) > volts {
-            code -= 1.0;
-        }
-        self.level_v(code)
+        self.quantizer().quantize(volts)
     }
 
-    /// The voltage a code stands for.
-    fn level_v(&self, code: f64) -> f64 {
-        self.min_v + code * self.step_v()
+    /// The converter with its constants worked out, for many conversions.
+    pub fn quantizer(&self) -> Quantizer {
+        let step_v = self.step_v();
+        Quantizer {
+            min_v: self.min_v,
+            step_v,
+            codes_per_v: 1.0 / step_v,
+            top_code: self.max_code() as f64,
+        }
     }
 
     /// The valid band of a sensor whose output spans `output_v`: widened by
@@ -78,6 +72,39 @@ impl AdcRange {
             (output_v[0] - tol).max(lowest),
             (output_v[1] + tol).min(highest),
         ]
+    }
+}
+
+/// An [`AdcRange`]'s conversion with its constants precomputed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Quantizer {
+    min_v: f64,
+    step_v: f64,
+    codes_per_v: f64,
+    top_code: f64,
+}
+
+impl Quantizer {
+    /// See [`AdcRange::quantize`].
+    pub fn quantize(&self, volts: f64) -> f64 {
+        // Clamped to [0, top] first, truncation is the floor (and, unlike
+        // `floor`, needs no libm call on baseline x86-64).
+        let mut code =
+            ((volts - self.min_v) * self.codes_per_v).clamp(0.0, self.top_code) as u32 as f64;
+        // The product can land a hair below an exact level (which would make
+        // quantize(quantize(v)) one code lower): settle on the highest code
+        // whose level, computed as returned, is not above the input.
+        if code < self.top_code && self.level_v(code + 1.0) <= volts {
+            code += 1.0;
+        } else if code > 0.0 && self.level_v(code) > volts {
+            code -= 1.0;
+        }
+        self.level_v(code)
+    }
+
+    /// The voltage a code stands for.
+    fn level_v(&self, code: f64) -> f64 {
+        self.min_v + code * self.step_v
     }
 }
 

@@ -33,7 +33,13 @@ enum Feedback {
     TrueGaps,
 }
 
-fn run(p: &BogieParams, map: &ChannelMap, substeps: usize, feedback: Feedback, record: bool) -> Run {
+fn run(
+    p: &BogieParams,
+    map: &ChannelMap,
+    substeps: usize,
+    feedback: Feedback,
+    record: bool,
+) -> Run {
     let model = BogieModel::new(p, StaggerLayout::Centred).expect("model");
     let share_n = p.vehicle.mass_kg * p.vehicle.gravity_m_s2 / MAGNETS as f64;
     let i0 = model.magnet.equilibrium_current_a(share_n, p.gap.nominal_m);
@@ -82,7 +88,9 @@ fn run(p: &BogieParams, map: &ChannelMap, substeps: usize, feedback: Feedback, r
         daq.read_scan(&mut scan).expect("sim read");
         for i in 0..MAGNETS {
             let gap = match feedback {
-                Feedback::Sensors => models.gap[i].to_si(scan.ai_v[ix.gap[i]]).unwrap_or(last_gap[i]),
+                Feedback::Sensors => models.gap[i]
+                    .to_si(scan.ai_v[ix.gap[i]])
+                    .unwrap_or(last_gap[i]),
                 Feedback::TrueGaps => daq.plant().truth().magnets[i].gap_m,
             };
             rate[i] += alpha * ((gap - last_gap[i]) / period_s - rate[i]);

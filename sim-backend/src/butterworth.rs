@@ -57,32 +57,50 @@ impl Butterworth {
     }
 }
 
-/// The running state of one channel's filter (transposed direct form II).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct FilterState {
-    z: [[f64; 2]; MAX_SECTIONS],
+/// The running state of one filter on each of `N` channels (transposed
+/// direct form II), stored section by section so one pass over the channels
+/// is a straight vectorizable loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FilterBank<const N: usize> {
+    z1: [[f64; N]; MAX_SECTIONS],
+    z2: [[f64; N]; MAX_SECTIONS],
 }
 
-impl FilterState {
-    /// A state that has seen `value` forever (no start-up transient).
-    pub fn settled_at(filter: &Butterworth, value: f64) -> Self {
-        let mut state = Self::default();
-        for (j, s) in filter.sections[..filter.count].iter().enumerate() {
-            // At DC the section's input and output equal `value`.
-            state.z[j][1] = s.b2 * value - s.a2 * value;
-            state.z[j][0] = s.b1 * value - s.a1 * value + state.z[j][1];
+impl<const N: usize> Default for FilterBank<N> {
+    fn default() -> Self {
+        Self {
+            z1: [[0.0; N]; MAX_SECTIONS],
+            z2: [[0.0; N]; MAX_SECTIONS],
         }
-        state
+    }
+}
+
+impl<const N: usize> FilterBank<N> {
+    /// A state that has seen `values` forever (no start-up transient).
+    pub fn settled_at(filter: &Butterworth, values: &[f64; N]) -> Self {
+        let mut bank = Self::default();
+        for (j, s) in filter.sections[..filter.count].iter().enumerate() {
+            for c in 0..N {
+                // At DC each section's input and output equal the value.
+                let v = values[c];
+                bank.z2[j][c] = s.b2 * v - s.a2 * v;
+                bank.z1[j][c] = s.b1 * v - s.a1 * v + bank.z2[j][c];
+            }
+        }
+        bank
     }
 
-    pub fn filter(&mut self, f: &Butterworth, input: f64) -> f64 {
-        let mut x = input;
-        for (s, z) in f.sections[..f.count].iter().zip(self.z.iter_mut()) {
-            let y = s.b0 * x + z[0];
-            z[0] = s.b1 * x - s.a1 * y + z[1];
-            z[1] = s.b2 * x - s.a2 * y;
-            x = y;
+    /// Filters one sample of every channel, in place.
+    pub fn filter(&mut self, f: &Butterworth, samples: &mut [f64; N]) {
+        for (j, s) in f.sections[..f.count].iter().enumerate() {
+            let (z1, z2) = (&mut self.z1[j], &mut self.z2[j]);
+            for c in 0..N {
+                let x = samples[c];
+                let y = s.b0 * x + z1[c];
+                z1[c] = s.b1 * x - s.a1 * y + z2[c];
+                z2[c] = s.b2 * x - s.a2 * y;
+                samples[c] = y;
+            }
         }
-        x
     }
 }

@@ -8,6 +8,8 @@
 //! control period (zero-order hold, as the DAQ's outputs are).
 
 use crate::disturbance::Disturbances;
+use maglev_calibration::MagnetAnchor;
+
 use crate::model::{BogieModel, Coords, MAGNETS, MAX_MODES};
 
 /// Number of generalized coordinates (5 rigid + the flexible slots).
@@ -136,6 +138,10 @@ pub struct Plant {
     /// The sign of each coil current at the start of the present step: a
     /// freewheeling coil sees the bus against that sign for the whole step.
     freewheel_sign: [f64; MAGNETS],
+    /// Where each magnet's laws were last evaluated exactly; evaluations in
+    /// between expand around it (MagnetModel::at_near), which saves the
+    /// transcendental functions on the hot path.
+    anchors: [MagnetAnchor; MAGNETS],
 }
 
 /// One magnet at one instant: everything that does not depend on the
@@ -179,6 +185,7 @@ impl Plant {
             }
         }
         let levitated = matches!(config.initial, InitialState::Levitated { .. });
+        let model_anchor = model.magnet.anchor(x[0].max(model.force_floor_gap_m), 0.0);
         let mut plant = Self {
             model,
             config,
@@ -189,11 +196,13 @@ impl Plant {
             contacts: ContactLog::default(),
             forces_now: [MagnetForces::default(); MAGNETS],
             freewheel_sign: [0.0; MAGNETS],
+            anchors: [model_anchor; MAGNETS],
         };
         plant.apply_holds();
         if levitated {
             plant.settle_flexible_modes();
         }
+        plant.refresh_anchors();
         plant.forces_now = plant.forces(plant.t, &plant.x);
         plant.update_truth();
         plant
@@ -256,7 +265,11 @@ impl Plant {
         let x0 = self.x;
         for i in 0..MAGNETS {
             let current = x0[CURRENT + i];
-            self.freewheel_sign[i] = if current == 0.0 { 0.0 } else { current.signum() };
+            self.freewheel_sign[i] = if current == 0.0 {
+                0.0
+            } else {
+                current.signum()
+            };
         }
         let k1 = self.derivative(t, &x0, &self.forces_now);
         let x1 = axpy(&x0, 0.5 * h, &k1);
@@ -280,7 +293,44 @@ impl Plant {
             }
         }
         self.apply_holds();
+        self.refresh_anchors();
         self.forces_now = self.forces(self.t, &self.x);
+    }
+
+    /// Takes a new anchor for each magnet whose state has moved away from its own.
+    fn refresh_anchors(&mut self) {
+        let (rail_m, _) = self.config.disturbances.rail_m(self.t);
+        for i in 0..MAGNETS {
+            let (gap, _) = self.station_gap(i, &self.x, rail_m, 0.0);
+            let z = gap.max(self.model.force_floor_gap_m);
+            let u = self.station_offset(i, &self.x).0;
+            if !self.model.magnet.anchor_is_fresh(&self.anchors[i], z, u) {
+                self.anchors[i] = self.model.magnet.anchor(z, u);
+            }
+        }
+    }
+
+    /// Magnet i's gap and gap rate in state `x`, given the rail's displacement.
+    fn station_gap(&self, i: usize, x: &StateVec, rail_m: f64, rail_rate: f64) -> (f64, f64) {
+        let m = &self.model;
+        let (xi, yi) = (m.magnet_x_m[i], m.magnet_y_m[i]);
+        let mut gap = x[0] + x[1] * yi - x[2] * xi - rail_m;
+        let mut rate = x[NQ] + x[NQ + 1] * yi - x[NQ + 2] * xi - rail_rate;
+        for k in 0..m.modes {
+            gap += m.mode_shape[k][i] * x[5 + k];
+            rate += m.mode_shape[k][i] * x[NQ + 5 + k];
+        }
+        (gap, rate)
+    }
+
+    /// Magnet i's offset from its rail's centre line (stagger included) and its rate.
+    fn station_offset(&self, i: usize, x: &StateVec) -> (f64, f64) {
+        let m = &self.model;
+        let xi = m.magnet_x_m[i];
+        (
+            x[3] + x[4] * xi + m.stagger_m[i],
+            x[NQ + 3] + x[NQ + 4] * xi,
+        )
     }
 
     fn coil_is_freewheeling(&self, i: usize) -> bool {
@@ -313,22 +363,31 @@ impl Plant {
 
     /// The physics of one magnet apart from its coil: force laws with
     /// saturation, eddy damping, contacts.
-    fn magnet_forces(&self, gap: f64, gap_rate: f64, u: f64, u_rate: f64, current: f64) -> MagnetForces {
+    fn magnet_forces(
+        &self,
+        i: usize,
+        gap: f64,
+        gap_rate: f64,
+        u: f64,
+        u_rate: f64,
+        current: f64,
+    ) -> MagnetForces {
         let m = &self.model;
         let z = gap.max(m.force_floor_gap_m);
-        let point = m.magnet.at(z, u);
+        let point = m.magnet.at_near(&self.anchors[i], z, u);
         let unsaturated_b = m.magnet.flux_density_at(&point, current);
         let saturation = m.magnet.saturation_factor(unsaturated_b);
         // Force goes as B^2 (Eq. 2.57): saturation lowers it by the factor squared.
         let force_factor = saturation * saturation;
         let lift_n = m.magnet.lift_at(&point, current) * force_factor;
-        let lateral_n =
-            m.magnet.lateral_at(&point, current) * force_factor - m.eddy_lateral_damping_n_s_per_m * u_rate;
+        let lateral_n = m.magnet.lateral_at(&point, current) * force_factor
+            - m.eddy_lateral_damping_n_s_per_m * u_rate;
         let on_skid = gap > m.resting_gap_m;
         let on_rail = gap < 0.0;
         let mut contact_down_n = 0.0;
         if on_skid {
-            let push = m.skid_stiffness_n_per_m * (gap - m.resting_gap_m) + m.skid_damping_n_s_per_m * gap_rate;
+            let push = m.skid_stiffness_n_per_m * (gap - m.resting_gap_m)
+                + m.skid_damping_n_s_per_m * gap_rate;
             contact_down_n -= push.max(0.0);
         }
         if on_rail {
@@ -353,16 +412,14 @@ impl Plant {
 
     /// Every magnet's forces at state `x` and time `t`.
     fn forces(&self, t: f64, x: &StateVec) -> AllForces {
-        let m = &self.model;
-        let pos = self.coords(x, 0);
-        let vel = self.coords(x, NQ);
         let (rail_m, rail_rate) = self.config.disturbances.rail_m(t);
-        std::array::from_fn(|i| {
-            let gap = m.gap_m(i, &pos) - rail_m;
-            let gap_rate = m.gap_m(i, &vel) - rail_rate;
-            let u = m.lateral_m(i, &pos) + m.stagger_m[i];
-            self.magnet_forces(gap, gap_rate, u, m.lateral_m(i, &vel), x[CURRENT + i])
-        })
+        let mut out = [MagnetForces::default(); MAGNETS];
+        for (i, f) in out.iter_mut().enumerate() {
+            let (gap, gap_rate) = self.station_gap(i, x, rail_m, rail_rate);
+            let (u, u_rate) = self.station_offset(i, x);
+            *f = self.magnet_forces(i, gap, gap_rate, u, u_rate, x[CURRENT + i]);
+        }
+        out
     }
 
     /// The voltage the amplifier puts on coil i, and the coil current's rate.
@@ -379,7 +436,8 @@ impl Plant {
             -m.bus_voltage_v * self.freewheel_sign[i]
         };
         // Eq. 4.22 with the sign of ERRATA.md: L dI/dt = V - R I + L I z'/z.
-        let rate = (v - m.coil_resistance_ohm * current) / f.inductance_h + current * f.gap_rate_m_s / f.law_gap_m;
+        let rate = (v - m.coil_resistance_ohm * current) / f.inductance_h
+            + current * f.gap_rate_m_s / f.law_gap_m;
         (v, rate)
     }
 

@@ -70,7 +70,9 @@ impl Scenario {
         c.require(
             self.inputs.first().is_some_and(|s| s.time_s == 0.0),
             "inputs",
-            self.inputs.first().map_or("none".to_string(), |s| format!("first at {} s", s.time_s)),
+            self.inputs
+                .first()
+                .map_or("none".to_string(), |s| format!("first at {} s", s.time_s)),
             "the first input step must be at time_s = 0",
         );
         for (k, step) in self.inputs.iter().enumerate() {
@@ -103,10 +105,17 @@ impl Scenario {
 
 /// The CSV header: unit-suffixed names.
 pub fn csv_header() -> String {
-    let mut cols: Vec<String> = ["time_s", "heave_m", "lateral_m", "roll_rad", "pitch_rad", "yaw_rad"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let mut cols: Vec<String> = [
+        "time_s",
+        "heave_m",
+        "lateral_m",
+        "roll_rad",
+        "pitch_rad",
+        "yaw_rad",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     for name in ["gap", "current", "force_z", "force_y", "b"] {
         let unit = match name {
             "gap" => "m",
@@ -122,7 +131,11 @@ pub fn csv_header() -> String {
 
 /// Runs `scenario` on the bogie of `params` and writes one CSV row per output
 /// interval (and one at t = 0). Returns the number of rows written.
-pub fn run_open_loop(params: &BogieParams, scenario: &Scenario, out: &mut impl Write) -> std::io::Result<usize> {
+pub fn run_open_loop(
+    params: &BogieParams,
+    scenario: &Scenario,
+    out: &mut impl Write,
+) -> std::io::Result<usize> {
     let model = BogieModel::new(params, scenario.stagger)
         .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e.to_string()))?;
     let period_s = 1.0 / params.sensors.sample_rate_hz;
@@ -138,12 +151,16 @@ pub fn run_open_loop(params: &BogieParams, scenario: &Scenario, out: &mut impl W
     );
     writeln!(out, "{}", csv_header())?;
     let periods = (scenario.duration_s / period_s).round() as u64;
-    let every = ((1.0 / scenario.output_rate_hz) / period_s).round().max(1.0) as u64;
+    let every = ((1.0 / scenario.output_rate_hz) / period_s)
+        .round()
+        .max(1.0) as u64;
     let mut next_step = 0;
     let mut rows = 0;
     for k in 0..=periods {
         let t = k as f64 * period_s;
-        while next_step < scenario.inputs.len() && scenario.inputs[next_step].time_s <= t + 0.5 * period_s {
+        while next_step < scenario.inputs.len()
+            && scenario.inputs[next_step].time_s <= t + 0.5 * period_s
+        {
             let step = &scenario.inputs[next_step];
             plant.set_inputs(&PlantInputs {
                 current_command_a: step.current_a,
@@ -165,7 +182,11 @@ pub fn run_open_loop(params: &BogieParams, scenario: &Scenario, out: &mut impl W
 fn write_row(out: &mut impl Write, plant: &Plant) -> std::io::Result<()> {
     let t = plant.truth();
     let p = &t.position;
-    write!(out, "{:.6},{:e},{:e},{:e},{:e},{:e}", t.time_s, p.heave, p.lateral, p.roll, p.pitch, p.yaw)?;
+    write!(
+        out,
+        "{:.6},{:e},{:e},{:e},{:e},{:e}",
+        t.time_s, p.heave, p.lateral, p.roll, p.pitch, p.yaw
+    )?;
     for m in &t.magnets {
         write!(out, ",{:e}", m.gap_m)?;
     }

@@ -5,12 +5,13 @@
 //! front and rear stations, current monitors in the amplifiers.
 
 use maglev_calibration::BogieParams;
+use maglev_drivers::sensors::Quantizer;
 use maglev_drivers::{AdcRange, InputScan, SignalIndex};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
-use crate::butterworth::{Butterworth, FilterState};
+use crate::butterworth::{Butterworth, FilterBank};
 use crate::model::MAGNETS;
 use crate::plant::Truth;
 
@@ -93,8 +94,8 @@ impl SensorSet {
 pub struct SensorChain {
     set: SensorSet,
     filter: Butterworth,
-    state: [FilterState; CHANNELS],
-    adc: AdcRange,
+    state: FilterBank<CHANNELS>,
+    adc: Quantizer,
     rng: Pcg64Mcg,
     settled: bool,
 }
@@ -105,8 +106,8 @@ impl SensorChain {
         Self {
             set,
             filter: Butterworth::low_pass(aa.order, aa.cutoff_hz, p.sensors.sample_rate_hz),
-            state: [FilterState::default(); CHANNELS],
-            adc: AdcRange::from_params(p),
+            state: FilterBank::default(),
+            adc: AdcRange::from_params(p).quantizer(),
             rng: Pcg64Mcg::seed_from_u64(seed),
             settled: false,
         }
@@ -133,17 +134,19 @@ impl SensorChain {
         let q = self.quantities(truth);
         let mut volts = [0.0; CHANNELS];
         for c in 0..CHANNELS {
-            let analog = self.set.curve[c].volts(q[c]);
-            if !self.settled {
-                self.state[c] = FilterState::settled_at(&self.filter, analog);
-            }
-            let filtered = self.state[c].filter(&self.filter, analog);
+            volts[c] = self.set.curve[c].volts(q[c]);
+        }
+        if !self.settled {
+            self.state = FilterBank::settled_at(&self.filter, &volts);
+            self.settled = true;
+        }
+        self.state.filter(&self.filter, &mut volts);
+        for c in 0..CHANNELS {
             let noise: f64 = StandardNormal.sample(&mut self.rng);
             volts[c] = self
                 .adc
-                .quantize(filtered + self.set.noise_rms_v[c] * noise);
+                .quantize(volts[c] + self.set.noise_rms_v[c] * noise);
         }
-        self.settled = true;
         volts
     }
 

@@ -8,8 +8,8 @@ use maglev_calibration::BogieParams;
 use maglev_drivers::{ChannelMap, CurrentCommand, Daq, InputScan, OutputFrame, SensorModels};
 use maglev_sim::scenario::{run_open_loop, Scenario};
 use maglev_sim::{
-    BenchInputs, BogieModel, Disturbances, Drive, InitialState, Pacing, Plant, PlantConfig, SensorChain, SensorSet,
-    SimDaq, StaggerLayout, MAGNETS,
+    BenchInputs, BogieModel, Disturbances, Drive, InitialState, Pacing, Plant, PlantConfig,
+    SensorChain, SensorSet, SimDaq, StaggerLayout, MAGNETS,
 };
 
 fn params() -> BogieParams {
@@ -28,7 +28,13 @@ fn sim(p: &BogieParams, map: &ChannelMap, seed: u64) -> SimDaq {
             disturbances: Disturbances::default(),
         },
     );
-    SimDaq::new(plant, SensorChain::new(p, SensorSet::nominal(p), seed), map, CurrentCommand::from_params(p), Pacing::Lockstep)
+    SimDaq::new(
+        plant,
+        SensorChain::new(p, SensorSet::nominal(p), seed),
+        map,
+        CurrentCommand::from_params(p),
+        Pacing::Lockstep,
+    )
 }
 
 /// Runs 2000 scans with the amplifiers enabled and a 5 A command; returns
@@ -48,7 +54,9 @@ fn record(p: &BogieParams, map: &ChannelMap, seed: u64) -> (Vec<InputScan>, Vec<
         daq.read_scan(&mut scan).unwrap();
         daq.write(&out).unwrap();
         scans.push(scan);
-        gaps.push(std::array::from_fn(|i| daq.plant().truth().magnets[i].gap_m));
+        gaps.push(std::array::from_fn(|i| {
+            daq.plant().truth().magnets[i].gap_m
+        }));
     }
     (scans, gaps)
 }
@@ -78,7 +86,10 @@ fn another_seed_changes_only_the_noise() {
     for (x, y) in a.iter().zip(&b) {
         for &k in &map.index.gap {
             let d = (x.ai_v[k] - y.ai_v[k]).abs();
-            assert!(d <= 2.0 * 6.0 * gap_noise_v + 2.0 * step_v, "gap channel {k} differs by {d} V");
+            assert!(
+                d <= 2.0 * 6.0 * gap_noise_v + 2.0 * step_v,
+                "gap channel {k} differs by {d} V"
+            );
         }
     }
 }
@@ -107,13 +118,23 @@ fn resting_bogie_reads_its_resting_gap_and_zero_flux() {
     let mut scan = InputScan::default();
     daq.read_scan(&mut scan).unwrap();
     for i in 0..MAGNETS {
-        let gap = models.gap[i].to_si(scan.ai_v[map.index.gap[i]]).expect("gap in band");
+        let gap = models.gap[i]
+            .to_si(scan.ai_v[map.index.gap[i]])
+            .expect("gap in band");
         assert!((gap - 0.019).abs() < 50e-6, "gap {i} reads {gap} m");
-        let b = models.hall[i].to_si(scan.ai_v[map.index.hall[i]]).expect("Hall in band");
+        let b = models.hall[i]
+            .to_si(scan.ai_v[map.index.hall[i]])
+            .expect("Hall in band");
         assert!(b.abs() < 0.01, "Hall {i} reads {b} T at rest");
     }
-    assert!(!map.index.estop.is_asserted(scan.di), "e-stop reads pressed");
-    assert!(!map.index.amplifier_fault.is_asserted(scan.di), "amplifier fault reads raised");
+    assert!(
+        !map.index.estop.is_asserted(scan.di),
+        "e-stop reads pressed"
+    );
+    assert!(
+        !map.index.amplifier_fault.is_asserted(scan.di),
+        "amplifier fault reads raised"
+    );
 }
 
 #[test]
@@ -132,15 +153,24 @@ fn a_pressed_estop_reads_asserted_and_cuts_the_amplifiers() {
         daq.read_scan(&mut scan).unwrap();
         daq.write(&out).unwrap();
     }
-    assert!(daq.plant().truth().magnets[0].current_a > 4.5, "current did not rise");
-    daq.set_bench_inputs(BenchInputs { estop_pressed: true, amplifier_fault: false });
+    assert!(
+        daq.plant().truth().magnets[0].current_a > 4.5,
+        "current did not rise"
+    );
+    daq.set_bench_inputs(BenchInputs {
+        estop_pressed: true,
+        amplifier_fault: false,
+    });
     for _ in 0..500 {
         daq.read_scan(&mut scan).unwrap();
         daq.write(&out).unwrap();
     }
     assert!(map.index.estop.is_asserted(scan.di));
     for m in &daq.plant().truth().magnets {
-        assert_eq!(m.current_a, 0.0, "coil still carries current with the e-stop pressed");
+        assert_eq!(
+            m.current_a, 0.0,
+            "coil still carries current with the e-stop pressed"
+        );
     }
 }
 
@@ -156,7 +186,21 @@ fn open_loop_csv_is_repeatable_and_has_unit_suffixed_columns() {
     assert_eq!(a, b);
     let text = String::from_utf8(a).unwrap();
     let header = text.lines().next().unwrap();
-    for col in ["time_s", "heave_m", "lateral_m", "roll_rad", "pitch_rad", "yaw_rad", "gap_1_m", "gap_6_m", "current_1_a", "force_z_1_n", "force_y_6_n", "b_1_t", "b_6_t"] {
+    for col in [
+        "time_s",
+        "heave_m",
+        "lateral_m",
+        "roll_rad",
+        "pitch_rad",
+        "yaw_rad",
+        "gap_1_m",
+        "gap_6_m",
+        "current_1_a",
+        "force_z_1_n",
+        "force_y_6_n",
+        "b_1_t",
+        "b_6_t",
+    ] {
         assert!(header.split(',').any(|c| c == col), "missing column {col}");
     }
     assert_eq!(rows, 501);
@@ -167,9 +211,11 @@ fn open_loop_csv_is_repeatable_and_has_unit_suffixed_columns() {
 fn a_scenario_with_a_bad_field_is_refused_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("bad.toml");
-    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/free-fall.toml"))
-        .unwrap()
-        .replace("duration_s = 0.5", "duration_s = -1.0");
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/free-fall.toml"),
+    )
+    .unwrap()
+    .replace("duration_s = 0.5", "duration_s = -1.0");
     std::fs::write(&path, text).unwrap();
     let err = Scenario::load(&path).unwrap_err();
     assert_eq!(err.field, "duration_s");

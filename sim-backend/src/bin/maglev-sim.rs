@@ -47,17 +47,24 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
-        Command::OpenLoop { scenario, out, params } => {
+        Command::OpenLoop {
+            scenario,
+            out,
+            params,
+        } => {
             let params = BogieParams::load(&params).map_err(|e| e.to_string())?.value;
             let scenario = Scenario::load(&scenario).map_err(|e| e.to_string())?;
             let mut sink: Box<dyn Write> = if out.as_os_str() == "-" {
                 Box::new(BufWriter::new(std::io::stdout().lock()))
             } else {
-                let file = File::create(&out).map_err(|e| format!("{}: cannot create: {e}", out.display()))?;
+                let file = File::create(&out)
+                    .map_err(|e| format!("{}: cannot create: {e}", out.display()))?;
                 Box::new(BufWriter::new(file))
             };
-            let rows = run_open_loop(&params, &scenario, &mut sink).map_err(|e| format!("{}: {e}", out.display()))?;
-            sink.flush().map_err(|e| format!("{}: {e}", out.display()))?;
+            let rows = run_open_loop(&params, &scenario, &mut sink)
+                .map_err(|e| format!("{}: {e}", out.display()))?;
+            sink.flush()
+                .map_err(|e| format!("{}: {e}", out.display()))?;
             if out.as_os_str() != "-" {
                 eprintln!("maglev-sim: wrote {rows} rows to {}", out.display());
             }
