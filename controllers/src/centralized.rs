@@ -1,0 +1,244 @@
+//! Centralized (modal) control (Sec. 2.7.2, 3.4, 4.7).
+//!
+//! - T1 (Eq. 4.26-4.27): the filtered gaps of the active magnets and the two
+//!   lateral lasers -> the controlled modes, by least squares over the
+//!   modes' sensitivities (`Geometry::observation`), so six gaps give
+//!   heave, roll, pitch and twist in the best fit and four gaps give them
+//!   exactly.
+//! - Modal PIDs (Eq. 4.35) with outputs per unit modal inertia. Lift modes
+//!   (heave, roll, pitch, twist) face the magnets' negative spring and their
+//!   modal force is a lift that reduces the coordinate: `tau = +J PID(e)`
+//!   with `e` measured minus command (the dissertation's positive feedback
+//!   with `e = Theta_c - Theta`). Lateral and yaw are stable and their modal
+//!   force acts along the coordinate: `tau = -J PID(e)`, ordinary negative
+//!   feedback (Sec. 3.4.4, 4.7.1). The heave channel adds the weight.
+//! - T2 (Eq. 4.28-4.29) from the geometry and the stagger; the magnet forces
+//!   are its pseudo-inverse times the modal forces (least norm).
+//! - T3 (Eq. 4.30-4.34): each force to a current by the exact inversion of
+//!   Eq. 2.20 at the magnet's *measured* gap and lateral offset `u_i = y +
+//!   psi x_i + s_i` (from the lasers). Inverting at the measured gap cancels
+//!   the negative spring inside the loop (Eq. 3.34), so the modal loops see
+//!   nearly pure inertia. With the flux loop, the force becomes a flux
+//!   command at the same gap (`actuator`).
+//!
+//! The gap setpoints become mode commands through the same T1, and the
+//! lateral and yaw setpoints add to them.
+
+// Loops run over magnet and mode indices on purpose: the index is the magnet or mode.
+#![allow(clippy::needless_range_loop)]
+use nalgebra::DMatrix;
+
+use crate::actuator::Actuator;
+use crate::controller::{Controller, FrontEnd};
+use crate::geometry::{Geometry, Mode};
+use crate::pid::Pid;
+use crate::types::{Commands, Measurements, Setpoints, LATERALS, MAGNETS};
+
+/// Measurements T1 reads: six gaps (zero columns for inactive magnets) and
+/// the two lasers.
+pub const T1_INPUTS: usize = MAGNETS + LATERALS;
+
+pub struct Centralized {
+    geometry: Geometry,
+    front: FrontEnd,
+    modes: [Mode; 6],
+    mode_count: usize,
+    /// T1, one row per controlled mode.
+    t1: [[f64; T1_INPUTS]; 6],
+    /// T2's pseudo-inverse: magnet force per modal force (rows: magnets).
+    t2_pinv: [[f64; 6]; MAGNETS],
+    /// Least squares of lateral and yaw from the two lasers (for T3's offset).
+    lateral_fit: [[f64; LATERALS]; 2],
+    /// +1 for lift modes, -1 for lateral and yaw, times the modal inertia.
+    signed_inertia: [f64; 6],
+    pids: [Pid; 6],
+    actuators: [Actuator; MAGNETS],
+}
+
+/// Copies a small nalgebra matrix into a fixed array, zero-padded.
+fn to_array<const R: usize, const C: usize>(m: &DMatrix<f64>) -> [[f64; C]; R] {
+    let mut a = [[0.0; C]; R];
+    for r in 0..m.nrows().min(R) {
+        for c in 0..m.ncols().min(C) {
+            a[r][c] = m[(r, c)];
+        }
+    }
+    a
+}
+
+impl Centralized {
+    /// `t2` is T2 over the active magnets for `modes`; the caller has
+    /// checked (gain-file validation) that both T1 and T2 have full rank.
+    pub(crate) fn new(
+        geometry: Geometry,
+        front: FrontEnd,
+        modes: &[Mode],
+        pids: &[Pid],
+        t2: DMatrix<f64>,
+        actuator: Actuator,
+    ) -> Result<Self, String> {
+        let n = modes.len();
+        let obs = geometry.observation(modes);
+        let t1_active = obs.pseudo_inverse(1e-12).map_err(|e| e.to_string())?;
+        // Spread T1's gap columns back onto the six magnet slots.
+        let active: Vec<usize> = geometry.active_indices().collect();
+        let mut t1 = [[0.0; T1_INPUTS]; 6];
+        for (m, row) in t1.iter_mut().enumerate().take(n) {
+            for (k, &i) in active.iter().enumerate() {
+                row[i] = t1_active[(m, k)];
+            }
+            for l in 0..LATERALS {
+                row[MAGNETS + l] = t1_active[(m, active.len() + l)];
+            }
+        }
+        let pinv = t2.pseudo_inverse(1e-12).map_err(|e| e.to_string())?;
+        let mut t2_pinv = [[0.0; 6]; MAGNETS];
+        for (k, &i) in active.iter().enumerate() {
+            for m in 0..n {
+                t2_pinv[i][m] = pinv[(k, m)];
+            }
+        }
+        let lasers = DMatrix::from_fn(LATERALS, 2, |l, c| {
+            if c == 0 {
+                1.0
+            } else {
+                geometry.laser_x_m[l]
+            }
+        });
+        let lateral_fit =
+            to_array::<2, LATERALS>(&lasers.pseudo_inverse(1e-12).map_err(|e| e.to_string())?);
+        let mut mode_arr = [Mode::Heave; 6];
+        let mut signed_inertia = [0.0; 6];
+        let mut pid_arr = [pids[0]; 6];
+        for (m, &mode) in modes.iter().enumerate() {
+            mode_arr[m] = mode;
+            let sign = if mode.is_lift_mode() { 1.0 } else { -1.0 };
+            signed_inertia[m] = sign * geometry.inertia(mode);
+            pid_arr[m] = pids[m];
+        }
+        Ok(Self {
+            geometry,
+            front,
+            modes: mode_arr,
+            mode_count: n,
+            t1,
+            t2_pinv,
+            lateral_fit,
+            signed_inertia,
+            pids: pid_arr,
+            actuators: [actuator; MAGNETS],
+        })
+    }
+
+    /// The controlled modes from the filtered measurements (T1).
+    fn measured_modes(&self, out: &mut [f64; 6]) {
+        let f = &self.front;
+        for (m, row) in self.t1.iter().enumerate().take(self.mode_count) {
+            let mut v = 0.0;
+            for i in 0..MAGNETS {
+                v += row[i] * f.gap_m[i];
+            }
+            for l in 0..LATERALS {
+                v += row[MAGNETS + l] * f.lateral_m[l];
+            }
+            out[m] = v;
+        }
+    }
+
+    /// The mode commands: the gap setpoints through T1, plus the lateral
+    /// and yaw setpoints.
+    fn commanded_modes(&self, sp: &Setpoints, out: &mut [f64; 6]) {
+        for m in 0..self.mode_count {
+            let mut v = 0.0;
+            for i in 0..MAGNETS {
+                v += self.t1[m][i] * sp.gap_m[i];
+            }
+            v += match self.modes[m] {
+                Mode::Lateral => sp.lateral_m,
+                Mode::Yaw => sp.yaw_rad,
+                _ => 0.0,
+            };
+            out[m] = v;
+        }
+    }
+
+    /// The bogie's lateral displacement and yaw from the lasers.
+    fn lateral_and_yaw(&self) -> (f64, f64) {
+        let l = &self.front.lateral_m;
+        let fit = &self.lateral_fit;
+        (
+            fit[0][0] * l[0] + fit[0][1] * l[1],
+            fit[1][0] * l[0] + fit[1][1] * l[1],
+        )
+    }
+}
+
+impl Controller for Centralized {
+    fn reset(&mut self, m: &Measurements, _sp: &Setpoints) {
+        self.front.reset(m);
+        let mut measured = [0.0; 6];
+        self.measured_modes(&mut measured);
+        for k in 0..self.mode_count {
+            self.pids[k].reset(measured[k], measured[k], 0.0);
+        }
+        for i in 0..MAGNETS {
+            self.actuators[i].reset(self.front.flux_wb[i]);
+        }
+    }
+
+    fn step(&mut self, m: &Measurements, sp: &Setpoints) -> Commands {
+        self.front.step(m);
+        let mut measured = [0.0; 6];
+        let mut commanded = [0.0; 6];
+        self.measured_modes(&mut measured);
+        self.commanded_modes(sp, &mut commanded);
+        let g = &self.geometry;
+        let mut modal_force = [0.0; 6];
+        for k in 0..self.mode_count {
+            let accel = self.pids[k].step(measured[k], commanded[k]);
+            modal_force[k] = self.signed_inertia[k] * accel;
+            if self.modes[k] == Mode::Heave {
+                modal_force[k] += g.mass_kg * g.gravity_m_s2;
+            }
+        }
+        let (lateral_m, yaw_rad) = self.lateral_and_yaw();
+        let mut out = Commands::default();
+        for i in 0..MAGNETS {
+            if !g.active[i] {
+                continue;
+            }
+            let mut force_n = 0.0;
+            for k in 0..self.mode_count {
+                force_n += self.t2_pinv[i][k] * modal_force[k];
+            }
+            let offset_m = lateral_m + yaw_rad * g.x_m[i] + g.stagger_m[i];
+            out.current_command_a[i] = self.actuators[i].current_command_a(
+                force_n,
+                self.front.gap_m[i],
+                offset_m,
+                self.front.flux_wb[i],
+            );
+        }
+        out
+    }
+
+    fn active(&self) -> [bool; MAGNETS] {
+        self.geometry.active
+    }
+
+    fn has_flux_loop(&self) -> bool {
+        self.actuators[0].has_flux_loop()
+    }
+
+    fn visit_state(&mut self, f: &mut dyn FnMut(&mut f64)) {
+        self.front.visit_state(f);
+        for p in self.pids.iter_mut().take(self.mode_count) {
+            p.visit_state(f);
+        }
+        for i in 0..MAGNETS {
+            if self.geometry.active[i] {
+                self.actuators[i].visit_state(f);
+            }
+        }
+    }
+}

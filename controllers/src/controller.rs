@@ -1,0 +1,112 @@
+//! The one trait every levitation controller implements, and the signal
+//! front end they share (filters on the gaps, lasers and Hall sensors).
+
+use crate::filters::{FilterSpec, SignalFilter};
+use crate::types::{Commands, Measurements, Setpoints, LATERALS, MAGNETS};
+
+/// A levitation controller: decentralized or centralized, with or without
+/// the flux inner loop. All state is created by the constructor; `step`
+/// neither allocates nor fails.
+pub trait Controller: Send {
+    /// Starts from rest at the measurements: filters settled on them, loop
+    /// references at the measured values (so the references ramp from
+    /// there to the setpoints, Sec. 4.6.3), integrators empty.
+    fn reset(&mut self, m: &Measurements, sp: &Setpoints);
+    /// One control period: the current commands for these measurements.
+    fn step(&mut self, m: &Measurements, sp: &Setpoints) -> Commands;
+    /// Which magnets this controller drives.
+    fn active(&self) -> [bool; MAGNETS];
+    /// Whether the flux inner loop is on.
+    fn has_flux_loop(&self) -> bool;
+    /// Visits every state variable in a fixed order. The linear analysis
+    /// uses it to linearize the very code that runs (`analysis`).
+    fn visit_state(&mut self, f: &mut dyn FnMut(&mut f64));
+}
+
+/// The filter chains of every measured signal the laws use.
+#[derive(Debug, Clone)]
+pub(crate) struct FrontEnd {
+    gap: [SignalFilter; MAGNETS],
+    lateral: [SignalFilter; LATERALS],
+    flux: [SignalFilter; MAGNETS],
+    /// Filtered gap (m), lateral reading (m) and flux (Wb, Eq. 2.56).
+    pub gap_m: [f64; MAGNETS],
+    pub lateral_m: [f64; LATERALS],
+    pub flux_wb: [f64; MAGNETS],
+    pole_area_m2: f64,
+}
+
+impl FrontEnd {
+    pub fn new(
+        gap: &FilterSpec,
+        lateral: &FilterSpec,
+        flux: &FilterSpec,
+        pole_area_m2: f64,
+        sample_s: f64,
+    ) -> Self {
+        Self {
+            gap: [SignalFilter::new(gap, sample_s); MAGNETS],
+            lateral: [SignalFilter::new(lateral, sample_s); LATERALS],
+            flux: [SignalFilter::new(flux, sample_s); MAGNETS],
+            gap_m: [0.0; MAGNETS],
+            lateral_m: [0.0; LATERALS],
+            flux_wb: [0.0; MAGNETS],
+            pole_area_m2,
+        }
+    }
+
+    pub fn reset(&mut self, m: &Measurements) {
+        for i in 0..MAGNETS {
+            let phi = m.flux_density_t[i] * self.pole_area_m2;
+            let (g, p) = if m.magnet_valid[i] && m.gap_m[i].is_finite() {
+                (m.gap_m[i], if phi.is_finite() { phi } else { 0.0 })
+            } else {
+                (self.gap_m[i], self.flux_wb[i])
+            };
+            self.gap[i].settle(g);
+            self.flux[i].settle(p);
+            self.gap_m[i] = g;
+            self.flux_wb[i] = p;
+        }
+        for l in 0..LATERALS {
+            let y = if m.lateral_valid[l] && m.lateral_m[l].is_finite() {
+                m.lateral_m[l]
+            } else {
+                self.lateral_m[l]
+            };
+            self.lateral[l].settle(y);
+            self.lateral_m[l] = y;
+        }
+    }
+
+    pub fn step(&mut self, m: &Measurements) {
+        for i in 0..MAGNETS {
+            self.gap_m[i] = self.gap[i].step(m.gap_m[i], m.magnet_valid[i]);
+            self.flux_wb[i] =
+                self.flux[i].step(m.flux_density_t[i] * self.pole_area_m2, m.magnet_valid[i]);
+        }
+        for l in 0..LATERALS {
+            self.lateral_m[l] = self.lateral[l].step(m.lateral_m[l], m.lateral_valid[l]);
+        }
+    }
+
+    pub fn visit_state(&mut self, f: &mut dyn FnMut(&mut f64)) {
+        for s in self
+            .gap
+            .iter_mut()
+            .chain(self.lateral.iter_mut())
+            .chain(self.flux.iter_mut())
+        {
+            s.visit_state(f);
+        }
+        // The held outputs are states too: an invalid sample repeats them.
+        for v in self
+            .gap_m
+            .iter_mut()
+            .chain(self.lateral_m.iter_mut())
+            .chain(self.flux_wb.iter_mut())
+        {
+            f(v);
+        }
+    }
+}
