@@ -9,5 +9,5 @@ pub mod params;
 
 pub use error::{Checker, FileError};
 pub use load::{parse_toml, read_toml, sha256_hex, Loaded};
-pub use magnetics::{ForceGradients, MagnetAnchor, MagnetModel, MagnetPoint};
+pub use magnetics::{ForceGradients, LawTerms, MagnetAnchor, MagnetModel, MagnetPoint};
 pub use params::BogieParams;

@@ -48,17 +48,23 @@ fn atan_small(x: f64) -> f64 {
     x * (1.0 - x2 * (1.0 / 3.0 - x2 * (0.2 - x2 / 7.0)))
 }
 
-/// The transcendental terms of the laws at one (gap, offset): an expansion
-/// point for [`MagnetModel::at_near`].
+/// The transcendental terms of the laws at one (gap, offset).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LawTerms {
+    pub gap_m: f64,
+    pub inv_gap: f64,
+    /// w = y / z.
+    pub w: f64,
+    pub atan_w: f64,
+    pub ln1p_w2: f64,
+    pub ln_gap: f64,
+}
+
+/// An expansion point for [`MagnetModel::at_near`] / [`MagnetModel::terms_near`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MagnetAnchor {
-    gap_m: f64,
-    inv_gap: f64,
-    w: f64,
-    atan_w: f64,
-    ln1p_w2: f64,
+    terms: LawTerms,
     inv_one_plus_w2: f64,
-    ln_gap: f64,
 }
 
 /// The terms of the laws at one (gap, offset), from [`MagnetModel::at`].
@@ -92,78 +98,94 @@ impl MagnetModel {
     /// The gap- and offset-dependent terms of every law at (z, y), with each
     /// transcendental function evaluated once: one atan and two logs.
     pub fn at(&self, gap_m: f64, lateral_m: f64) -> MagnetPoint {
-        self.at_anchor(&self.anchor(gap_m, lateral_m))
+        self.point(&self.terms(gap_m, lateral_m))
     }
 
-    /// The transcendental terms at (z, y), to evaluate there or near there.
-    pub fn anchor(&self, gap_m: f64, lateral_m: f64) -> MagnetAnchor {
+    /// The transcendental terms at (z, y), evaluated exactly.
+    #[inline]
+    pub fn terms(&self, gap_m: f64, lateral_m: f64) -> LawTerms {
         let inv_gap = 1.0 / gap_m;
         let w = lateral_m * inv_gap;
-        MagnetAnchor {
+        LawTerms {
             gap_m,
             inv_gap,
             w,
             atan_w: w.atan(),
             ln1p_w2: (w * w).ln_1p(),
-            inv_one_plus_w2: 1.0 / (1.0 + w * w),
             ln_gap: gap_m.ln(),
         }
     }
 
-    /// The terms at the anchor itself.
-    pub fn at_anchor(&self, a: &MagnetAnchor) -> MagnetPoint {
-        self.point(a.gap_m, a.inv_gap, a.w, a.atan_w, a.ln1p_w2, a.ln_gap)
+    /// An expansion point at (z, y) for [`Self::at_near`] and [`Self::terms_near`].
+    pub fn anchor(&self, gap_m: f64, lateral_m: f64) -> MagnetAnchor {
+        let terms = self.terms(gap_m, lateral_m);
+        MagnetAnchor {
+            terms,
+            inv_one_plus_w2: 1.0 / (1.0 + terms.w * terms.w),
+        }
     }
 
     /// The terms at (z, y) near `anchor`, from series in the distance to it
     /// (no transcendental calls): `ln z = ln z0 + ln(1 + r)`, `atan w = atan w0 +
-    /// atan((w - w0) / (1 + w w0))`, `ln(1 + w^2) = ln(1 + w0^2) + ln(1 + s)`,
-    /// each small argument's series taken far enough that the result agrees with
-    /// [`Self::at`] to about 1e-13. Farther than [`ANCHOR_REACH`] it evaluates exactly.
-    pub fn at_near(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> MagnetPoint {
-        let r = (gap_m - a.gap_m) * a.inv_gap;
+    /// atan((w - w0) / (1 + w w0))`, `ln(1 + w^2) = ln(1 + w0^2) + ln(1 + s)`, each
+    /// small argument's series taken far enough to agree with [`Self::terms`] to
+    /// about 1e-14. The flag is false when (z, y) lies farther than
+    /// [`ANCHOR_REACH`]: the terms are then not to be used. Branch-free, so a loop
+    /// over magnets can be vectorized.
+    #[inline]
+    pub fn terms_near(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> (LawTerms, bool) {
+        let t0 = &a.terms;
+        let r = (gap_m - t0.gap_m) * t0.inv_gap;
         let inv_gap = 1.0 / gap_m;
         let w = lateral_m * inv_gap;
-        let d = (w - a.w) / (1.0 + w * a.w);
-        let s = (w - a.w) * (w + a.w) * a.inv_one_plus_w2;
-        if !(r.abs() <= ANCHOR_REACH && d.abs() <= ANCHOR_REACH && s.abs() <= ANCHOR_REACH) {
-            return self.at(gap_m, lateral_m);
+        let d = (w - t0.w) / (1.0 + w * t0.w);
+        let s = (w - t0.w) * (w + t0.w) * a.inv_one_plus_w2;
+        let in_reach =
+            r.abs() <= ANCHOR_REACH && d.abs() <= ANCHOR_REACH && s.abs() <= ANCHOR_REACH;
+        let terms = LawTerms {
+            gap_m,
+            inv_gap,
+            w,
+            atan_w: t0.atan_w + atan_small(d),
+            ln1p_w2: t0.ln1p_w2 + ln1p_small(s),
+            ln_gap: t0.ln_gap + ln1p_small(r),
+        };
+        (terms, in_reach)
+    }
+
+    /// The terms at (z, y) near `anchor` by [`Self::terms_near`], or exactly
+    /// when it is out of reach.
+    pub fn at_near(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> MagnetPoint {
+        match self.terms_near(a, gap_m, lateral_m) {
+            (terms, true) => self.point(&terms),
+            (_, false) => self.at(gap_m, lateral_m),
         }
-        let atan_w = a.atan_w + atan_small(d);
-        let ln1p_w2 = a.ln1p_w2 + ln1p_small(s);
-        let ln_gap = a.ln_gap + ln1p_small(r);
-        self.point(gap_m, inv_gap, w, atan_w, ln1p_w2, ln_gap)
     }
 
     /// Whether `anchor` is still close enough to (z, y) to serve the steps to come.
     pub fn anchor_is_fresh(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> bool {
-        let r = (gap_m - a.gap_m) * a.inv_gap;
-        let dw = lateral_m / gap_m - a.w;
+        let r = (gap_m - a.terms.gap_m) * a.terms.inv_gap;
+        let dw = lateral_m / gap_m - a.terms.w;
         r.abs() <= ANCHOR_REFRESH && dw.abs() <= ANCHOR_REFRESH
     }
 
-    fn point(
-        &self,
-        gap_m: f64,
-        inv_gap: f64,
-        w: f64,
-        atan_w: f64,
-        ln1p_w2: f64,
-        ln_gap: f64,
-    ) -> MagnetPoint {
-        let fringe = 2.0 * gap_m / (PI * self.pole_width_m);
+    /// Every law's gap- and offset-dependent factor from the terms.
+    #[inline]
+    pub fn point(&self, t: &LawTerms) -> MagnetPoint {
+        let fringe = 2.0 * t.gap_m / (PI * self.pole_width_m);
         // The bracket of Eq. 2.31 / 4.25: 1 + 2z/(pi W) [1 + ln(1 + w^2)/2 - w atan w].
-        let bracket = 1.0 + fringe * (1.0 + 0.5 * ln1p_w2 - w * atan_w);
+        let w_atan_w = t.w * t.atan_w;
+        let bracket = 1.0 + fringe * (1.0 + 0.5 * t.ln1p_w2 - w_atan_w);
         let bracket_centred = 1.0 + fringe;
         // Eq. 2.9, as printed: ln(1/z) with z in metres.
-        let eq2_9 = self.inductance_coeff * (self.pole_width_m * inv_gap - 2.0 / PI * ln_gap);
+        let eq2_9 = self.inductance_coeff * (self.pole_width_m * t.inv_gap - 2.0 / PI * t.ln_gap);
         MagnetPoint {
-            inv_gap2: inv_gap * inv_gap,
+            inv_gap2: t.inv_gap * t.inv_gap,
             // rho of Eq. 2.20: 1 + 2z/(pi W) (1 - w atan w).
-            rho: 1.0 + fringe * (1.0 - w * atan_w),
+            rho: 1.0 + fringe * (1.0 - w_atan_w),
             // epsilon of Eq. 2.21: 2z/(pi W) atan w.
-            epsilon: fringe * atan_w,
-            bracket_over_gap: bracket * inv_gap,
+            epsilon: fringe * t.atan_w,
+            bracket_over_gap: bracket * t.inv_gap,
             // Eq. 2.9 times Eq. 2.31's lateral factor L231(z, y) / L231(z, 0).
             inductance_h: eq2_9 * bracket / bracket_centred,
         }
@@ -190,6 +212,7 @@ impl MagnetModel {
     }
 
     /// Lift force at a point already evaluated.
+    #[inline]
     pub fn lift_at(&self, point: &MagnetPoint, current_a: f64) -> f64 {
         self.force_coeff * current_a * current_a * point.inv_gap2 * point.rho
     }
@@ -201,6 +224,7 @@ impl MagnetModel {
     }
 
     /// Lateral force at a point already evaluated.
+    #[inline]
     pub fn lateral_at(&self, point: &MagnetPoint, current_a: f64) -> f64 {
         -self.force_coeff * current_a * current_a * point.inv_gap2 * point.epsilon
     }
@@ -224,6 +248,7 @@ impl MagnetModel {
     }
 
     /// Flux density at a point already evaluated.
+    #[inline]
     pub fn flux_density_at(&self, point: &MagnetPoint, current_a: f64) -> f64 {
         self.flux_coeff * current_a * point.bracket_over_gap
     }
@@ -233,6 +258,7 @@ impl MagnetModel {
     /// `(1 + (B / B_sat)^8)^(-1/8)` in between. Chapter 2's laws leave
     /// saturation out; the simulated plant multiplies B by this factor and the
     /// force (which goes as B^2, Eq. 2.57) by its square.
+    #[inline]
     pub fn saturation_factor(&self, flux_density_t: f64) -> f64 {
         let r = flux_density_t / self.saturation_flux_density_t;
         let r2 = r * r;

@@ -21,8 +21,10 @@ use maglev_calibration::{BogieParams, MagnetModel};
 
 /// Number of magnets the plant has.
 pub const MAGNETS: usize = 6;
-/// The most flexible modes the plant carries.
-pub const MAX_MODES: usize = 8;
+/// The most flexible modes the plant carries: the four of sec. 4.3.1. A fixed
+/// count keeps every loop of the hot path at a constant length (unused slots
+/// have zero shape and stay at rest).
+pub const MAX_MODES: usize = 4;
 
 /// Whether the magnets sit staggered against their rails (Sec. 4.7.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

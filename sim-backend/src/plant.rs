@@ -7,9 +7,9 @@
 //! rail. Integrated with classical RK4 at a fixed step, inputs held over each
 //! control period (zero-order hold, as the DAQ's outputs are).
 
-use crate::disturbance::Disturbances;
-use maglev_calibration::MagnetAnchor;
+use maglev_calibration::{LawTerms, MagnetAnchor};
 
+use crate::disturbance::Disturbances;
 use crate::model::{BogieModel, Coords, MAGNETS, MAX_MODES};
 
 /// Number of generalized coordinates (5 rigid + the flexible slots).
@@ -134,38 +134,36 @@ pub struct Plant {
     truth: Truth,
     contacts: ContactLog,
     /// The magnets' forces at the present state, valid until it changes.
-    forces_now: AllForces,
+    forces_now: Forces,
     /// The sign of each coil current at the start of the present step: a
     /// freewheeling coil sees the bus against that sign for the whole step.
     freewheel_sign: [f64; MAGNETS],
     /// Where each magnet's laws were last evaluated exactly; evaluations in
-    /// between expand around it (MagnetModel::at_near), which saves the
-    /// transcendental functions on the hot path.
+    /// between expand around it (MagnetModel::terms_near), which keeps the
+    /// transcendental functions off the hot path.
     anchors: [MagnetAnchor; MAGNETS],
 }
 
-/// One magnet at one instant: everything that does not depend on the
+/// All magnets at one instant, one array per quantity (so the loops over
+/// magnets are straight and vectorizable). Nothing here depends on the
 /// inputs, so the evaluation at the start of a step serves every input.
 #[derive(Debug, Clone, Copy, Default)]
-struct MagnetForces {
-    gap_m: f64,
-    gap_rate_m_s: f64,
-    lateral_offset_m: f64,
+struct Forces {
+    gap_m: [f64; MAGNETS],
+    gap_rate_m_s: [f64; MAGNETS],
+    /// Offset from the rail's centre line, stagger included.
+    lateral_offset_m: [f64; MAGNETS],
     /// The gap the laws are evaluated at (held at the force floor).
-    law_gap_m: f64,
-    current_a: f64,
-    lift_n: f64,
-    lateral_n: f64,
+    law_gap_m: [f64; MAGNETS],
+    current_a: [f64; MAGNETS],
+    lift_n: [f64; MAGNETS],
+    /// Lateral force on the magnet plus eddy damping (N, +y).
+    lateral_n: [f64; MAGNETS],
     /// Net downward force on the bogie at this station: contacts less lift.
-    down_force_n: f64,
-    flux_density_t: f64,
-    inductance_h: f64,
-    on_skid: bool,
-    on_rail: bool,
+    down_force_n: [f64; MAGNETS],
+    flux_density_t: [f64; MAGNETS],
+    inductance_h: [f64; MAGNETS],
 }
-
-/// The forces of all magnets at one state and time.
-type AllForces = [MagnetForces; MAGNETS];
 
 impl Plant {
     pub fn new(model: BogieModel, config: PlantConfig) -> Self {
@@ -185,7 +183,7 @@ impl Plant {
             }
         }
         let levitated = matches!(config.initial, InitialState::Levitated { .. });
-        let model_anchor = model.magnet.anchor(x[0].max(model.force_floor_gap_m), 0.0);
+        let first_anchor = model.magnet.anchor(x[0].max(model.force_floor_gap_m), 0.0);
         let mut plant = Self {
             model,
             config,
@@ -194,11 +192,12 @@ impl Plant {
             inputs: PlantInputs::default(),
             truth: Truth::default(),
             contacts: ContactLog::default(),
-            forces_now: [MagnetForces::default(); MAGNETS],
+            forces_now: Forces::default(),
             freewheel_sign: [0.0; MAGNETS],
-            anchors: [model_anchor; MAGNETS],
+            anchors: [first_anchor; MAGNETS],
         };
         plant.apply_holds();
+        plant.refresh_anchors();
         if levitated {
             plant.settle_flexible_modes();
         }
@@ -297,42 +296,6 @@ impl Plant {
         self.forces_now = self.forces(self.t, &self.x);
     }
 
-    /// Takes a new anchor for each magnet whose state has moved away from its own.
-    fn refresh_anchors(&mut self) {
-        let (rail_m, _) = self.config.disturbances.rail_m(self.t);
-        for i in 0..MAGNETS {
-            let (gap, _) = self.station_gap(i, &self.x, rail_m, 0.0);
-            let z = gap.max(self.model.force_floor_gap_m);
-            let u = self.station_offset(i, &self.x).0;
-            if !self.model.magnet.anchor_is_fresh(&self.anchors[i], z, u) {
-                self.anchors[i] = self.model.magnet.anchor(z, u);
-            }
-        }
-    }
-
-    /// Magnet i's gap and gap rate in state `x`, given the rail's displacement.
-    fn station_gap(&self, i: usize, x: &StateVec, rail_m: f64, rail_rate: f64) -> (f64, f64) {
-        let m = &self.model;
-        let (xi, yi) = (m.magnet_x_m[i], m.magnet_y_m[i]);
-        let mut gap = x[0] + x[1] * yi - x[2] * xi - rail_m;
-        let mut rate = x[NQ] + x[NQ + 1] * yi - x[NQ + 2] * xi - rail_rate;
-        for k in 0..m.modes {
-            gap += m.mode_shape[k][i] * x[5 + k];
-            rate += m.mode_shape[k][i] * x[NQ + 5 + k];
-        }
-        (gap, rate)
-    }
-
-    /// Magnet i's offset from its rail's centre line (stagger included) and its rate.
-    fn station_offset(&self, i: usize, x: &StateVec) -> (f64, f64) {
-        let m = &self.model;
-        let xi = m.magnet_x_m[i];
-        (
-            x[3] + x[4] * xi + m.stagger_m[i],
-            x[NQ + 3] + x[NQ + 4] * xi,
-        )
-    }
-
     fn coil_is_freewheeling(&self, i: usize) -> bool {
         self.config.drive == Drive::Amplifier && !self.inputs.amplifier_enabled[i]
     }
@@ -348,101 +311,139 @@ impl Plant {
         }
     }
 
-    fn coords(&self, x: &StateVec, offset: usize) -> Coords {
-        let mut c = Coords {
-            heave: x[offset],
-            roll: x[offset + 1],
-            pitch: x[offset + 2],
-            lateral: x[offset + 3],
-            yaw: x[offset + 4],
-            modal: [0.0; MAX_MODES],
-        };
-        c.modal.copy_from_slice(&x[offset + 5..offset + NQ]);
-        c
+    /// Takes a new anchor for each magnet whose state has moved away from its own.
+    fn refresh_anchors(&mut self) {
+        let (rail_m, _) = self.config.disturbances.rail_m(self.t);
+        let (gap, _, u, _) = self.stations(&self.x, rail_m, 0.0);
+        for i in 0..MAGNETS {
+            let z = gap[i].max(self.model.force_floor_gap_m);
+            if !self.model.magnet.anchor_is_fresh(&self.anchors[i], z, u[i]) {
+                self.anchors[i] = self.model.magnet.anchor(z, u[i]);
+            }
+        }
     }
 
-    /// The physics of one magnet apart from its coil: force laws with
-    /// saturation, eddy damping, contacts.
-    fn magnet_forces(
+    /// Every magnet's gap, gap rate, offset from its rail (stagger included)
+    /// and offset rate in state `x`, given the rail's displacement: the output
+    /// matrix of Eq. 4.10 / 4.18 applied to the coordinates.
+    #[allow(clippy::type_complexity)]
+    fn stations(
         &self,
-        i: usize,
-        gap: f64,
-        gap_rate: f64,
-        u: f64,
-        u_rate: f64,
-        current: f64,
-    ) -> MagnetForces {
+        x: &StateVec,
+        rail_m: f64,
+        rail_rate: f64,
+    ) -> (
+        [f64; MAGNETS],
+        [f64; MAGNETS],
+        [f64; MAGNETS],
+        [f64; MAGNETS],
+    ) {
         let m = &self.model;
-        let z = gap.max(m.force_floor_gap_m);
-        let point = m.magnet.at_near(&self.anchors[i], z, u);
-        let unsaturated_b = m.magnet.flux_density_at(&point, current);
-        let saturation = m.magnet.saturation_factor(unsaturated_b);
-        // Force goes as B^2 (Eq. 2.57): saturation lowers it by the factor squared.
-        let force_factor = saturation * saturation;
-        let lift_n = m.magnet.lift_at(&point, current) * force_factor;
-        let lateral_n = m.magnet.lateral_at(&point, current) * force_factor
-            - m.eddy_lateral_damping_n_s_per_m * u_rate;
-        let on_skid = gap > m.resting_gap_m;
-        let on_rail = gap < 0.0;
-        let mut contact_down_n = 0.0;
-        if on_skid {
-            let push = m.skid_stiffness_n_per_m * (gap - m.resting_gap_m)
-                + m.skid_damping_n_s_per_m * gap_rate;
-            contact_down_n -= push.max(0.0);
+        let mut gap = [0.0; MAGNETS];
+        let mut rate = [0.0; MAGNETS];
+        let mut u = [0.0; MAGNETS];
+        let mut u_rate = [0.0; MAGNETS];
+        for i in 0..MAGNETS {
+            let (xi, yi) = (m.magnet_x_m[i], m.magnet_y_m[i]);
+            gap[i] = x[0] + x[1] * yi - x[2] * xi - rail_m;
+            rate[i] = x[NQ] + x[NQ + 1] * yi - x[NQ + 2] * xi - rail_rate;
+            u[i] = x[3] + x[4] * xi + m.stagger_m[i];
+            u_rate[i] = x[NQ + 3] + x[NQ + 4] * xi;
         }
-        if on_rail {
-            let push = -m.rail_stiffness_n_per_m * gap - m.rail_damping_n_s_per_m * gap_rate;
-            contact_down_n += push.max(0.0);
+        for k in 0..MAX_MODES {
+            let (q, q_rate) = (x[5 + k], x[NQ + 5 + k]);
+            for i in 0..MAGNETS {
+                gap[i] += m.mode_shape[k][i] * q;
+                rate[i] += m.mode_shape[k][i] * q_rate;
+            }
         }
-        MagnetForces {
-            gap_m: gap,
-            gap_rate_m_s: gap_rate,
-            lateral_offset_m: u,
-            law_gap_m: z,
-            current_a: current,
-            lift_n,
-            lateral_n,
-            down_force_n: contact_down_n - lift_n,
-            flux_density_t: unsaturated_b * saturation,
-            inductance_h: point.inductance_h,
-            on_skid,
-            on_rail,
-        }
+        (gap, rate, u, u_rate)
     }
 
-    /// Every magnet's forces at state `x` and time `t`.
-    fn forces(&self, t: f64, x: &StateVec) -> AllForces {
+    /// Every magnet's forces at state `x` and time `t`: force laws with
+    /// saturation, eddy damping, contacts (the coil comes in `derivative`).
+    fn forces(&self, t: f64, x: &StateVec) -> Forces {
+        let m = &self.model;
+        let mm = &m.magnet;
         let (rail_m, rail_rate) = self.config.disturbances.rail_m(t);
-        let mut out = [MagnetForces::default(); MAGNETS];
-        for (i, f) in out.iter_mut().enumerate() {
-            let (gap, gap_rate) = self.station_gap(i, x, rail_m, rail_rate);
-            let (u, u_rate) = self.station_offset(i, x);
-            *f = self.magnet_forces(i, gap, gap_rate, u, u_rate, x[CURRENT + i]);
+        let (gap_m, gap_rate_m_s, lateral_offset_m, lateral_rate_m_s) =
+            self.stations(x, rail_m, rail_rate);
+        let mut law_gap_m = [0.0; MAGNETS];
+        let mut terms = [LawTerms::default(); MAGNETS];
+        let mut in_reach = [true; MAGNETS];
+        for i in 0..MAGNETS {
+            law_gap_m[i] = gap_m[i].max(m.force_floor_gap_m);
+            (terms[i], in_reach[i]) =
+                mm.terms_near(&self.anchors[i], law_gap_m[i], lateral_offset_m[i]);
         }
-        out
+        for i in 0..MAGNETS {
+            if !in_reach[i] {
+                terms[i] = mm.terms(law_gap_m[i], lateral_offset_m[i]);
+            }
+        }
+        let mut f = Forces {
+            gap_m,
+            gap_rate_m_s,
+            lateral_offset_m,
+            law_gap_m,
+            current_a: [0.0; MAGNETS],
+            ..Forces::default()
+        };
+        f.current_a.copy_from_slice(&x[CURRENT..]);
+        for i in 0..MAGNETS {
+            let point = mm.point(&terms[i]);
+            let current = f.current_a[i];
+            let unsaturated_b = mm.flux_density_at(&point, current);
+            let saturation = mm.saturation_factor(unsaturated_b);
+            // Force goes as B^2 (Eq. 2.57): saturation lowers it by the factor squared.
+            let force_factor = saturation * saturation;
+            f.lift_n[i] = mm.lift_at(&point, current) * force_factor;
+            f.lateral_n[i] = mm.lateral_at(&point, current) * force_factor
+                - m.eddy_lateral_damping_n_s_per_m * lateral_rate_m_s[i];
+            f.flux_density_t[i] = unsaturated_b * saturation;
+            f.inductance_h[i] = point.inductance_h;
+            // One-sided contacts: the skid pushes up past the resting gap,
+            // the rail pushes down past zero; neither ever pulls.
+            let (gap, rate) = (gap_m[i], gap_rate_m_s[i]);
+            let skid = m.skid_stiffness_n_per_m * (gap - m.resting_gap_m)
+                + m.skid_damping_n_s_per_m * rate;
+            let rail = -m.rail_stiffness_n_per_m * gap - m.rail_damping_n_s_per_m * rate;
+            let skid_up_n = if gap > m.resting_gap_m {
+                skid.max(0.0)
+            } else {
+                0.0
+            };
+            let rail_down_n = if gap < 0.0 { rail.max(0.0) } else { 0.0 };
+            f.down_force_n[i] = rail_down_n - skid_up_n - f.lift_n[i];
+        }
+        f
     }
 
-    /// The voltage the amplifier puts on coil i, and the coil current's rate.
-    fn coil(&self, i: usize, f: &MagnetForces) -> (f64, f64) {
+    /// The voltage each amplifier puts on its coil, and each coil current's rate.
+    fn coils(&self, f: &Forces) -> ([f64; MAGNETS], [f64; MAGNETS]) {
         let m = &self.model;
+        let mut voltage = [0.0; MAGNETS];
+        let mut rate = [0.0; MAGNETS];
         if self.config.drive == Drive::IdealCurrent {
-            return (0.0, 0.0);
+            return (voltage, rate);
         }
-        let current = f.current_a;
-        let v = if self.inputs.amplifier_enabled[i] {
-            (m.amplifier_gain_v_per_a * (self.inputs.current_command_a[i] - current))
-                .clamp(-m.bus_voltage_v, m.bus_voltage_v)
-        } else {
-            -m.bus_voltage_v * self.freewheel_sign[i]
-        };
-        // Eq. 4.22 with the sign of ERRATA.md: L dI/dt = V - R I + L I z'/z.
-        let rate = (v - m.coil_resistance_ohm * current) / f.inductance_h
-            + current * f.gap_rate_m_s / f.law_gap_m;
-        (v, rate)
+        for i in 0..MAGNETS {
+            let current = f.current_a[i];
+            voltage[i] = if self.inputs.amplifier_enabled[i] {
+                (m.amplifier_gain_v_per_a * (self.inputs.current_command_a[i] - current))
+                    .clamp(-m.bus_voltage_v, m.bus_voltage_v)
+            } else {
+                -m.bus_voltage_v * self.freewheel_sign[i]
+            };
+            // Eq. 4.22 with the sign of ERRATA.md: L dI/dt = V - R I + L I z'/z.
+            rate[i] = (voltage[i] - m.coil_resistance_ohm * current) / f.inductance_h[i]
+                + current * f.gap_rate_m_s[i] / f.law_gap_m[i];
+        }
+        (voltage, rate)
     }
 
     /// The state derivative at time `t` given the magnets' forces there.
-    fn derivative(&self, t: f64, x: &StateVec, forces: &AllForces) -> StateVec {
+    fn derivative(&self, t: f64, x: &StateVec, f: &Forces) -> StateVec {
         let m = &self.model;
         let d = &self.config.disturbances;
         let mass = m.mass_kg + d.payload_kg(t);
@@ -451,16 +452,12 @@ impl Plant {
         let mut pitch_t = 0.0;
         let mut lateral_f = d.wind_force_n(t);
         let mut yaw_t = 0.0;
-        let mut modal_f = [0.0; MAX_MODES];
-        for (i, f) in forces.iter().enumerate() {
-            heave_f += f.down_force_n;
-            roll_t += m.magnet_y_m[i] * f.down_force_n;
-            pitch_t -= m.magnet_x_m[i] * f.down_force_n;
-            lateral_f += f.lateral_n;
-            yaw_t += m.magnet_x_m[i] * f.lateral_n;
-            for k in 0..m.modes {
-                modal_f[k] += m.mode_shape[k][i] * f.down_force_n;
-            }
+        for i in 0..MAGNETS {
+            heave_f += f.down_force_n[i];
+            roll_t += m.magnet_y_m[i] * f.down_force_n[i];
+            pitch_t -= m.magnet_x_m[i] * f.down_force_n[i];
+            lateral_f += f.lateral_n[i];
+            yaw_t += m.magnet_x_m[i] * f.lateral_n[i];
         }
         let mut dx = [0.0; NX];
         dx[..NQ].copy_from_slice(&x[NQ..2 * NQ]);
@@ -475,46 +472,64 @@ impl Plant {
             dx[4] = 0.0;
         }
         let zeta = m.mode_damping_ratio;
-        for k in 0..m.modes {
+        for k in 0..MAX_MODES {
             let w = m.mode_omega_rad_s[k];
+            let mut modal_f = 0.0;
+            for i in 0..MAGNETS {
+                modal_f += m.mode_shape[k][i] * f.down_force_n[i];
+            }
             // Eq. 4.14 with modal damping: q'' + 2 zeta w q' + w^2 q = Psi^T F.
-            dx[NQ + 5 + k] = modal_f[k] - 2.0 * zeta * w * x[NQ + 5 + k] - w * w * x[5 + k];
+            dx[NQ + 5 + k] = modal_f - 2.0 * zeta * w * x[NQ + 5 + k] - w * w * x[5 + k];
         }
-        for (i, f) in forces.iter().enumerate() {
-            dx[CURRENT + i] = self.coil(i, f).1;
-        }
+        let (_, current_rate) = self.coils(f);
+        dx[CURRENT..].copy_from_slice(&current_rate);
         dx
     }
 
+    fn coords(x: &StateVec, offset: usize) -> Coords {
+        let mut c = Coords {
+            heave: x[offset],
+            roll: x[offset + 1],
+            pitch: x[offset + 2],
+            lateral: x[offset + 3],
+            yaw: x[offset + 4],
+            modal: [0.0; MAX_MODES],
+        };
+        c.modal.copy_from_slice(&x[offset + 5..offset + NQ]);
+        c
+    }
+
     fn update_truth(&mut self) {
-        let forces = self.forces_now;
-        let dx = self.derivative(self.t, &self.x, &forces);
+        let f = self.forces_now;
+        let dx = self.derivative(self.t, &self.x, &f);
+        let (voltage, _) = self.coils(&f);
         let m = &self.model;
         let mut truth = Truth {
             time_s: self.t,
-            position: self.coords(&self.x, 0),
-            velocity: self.coords(&self.x, NQ),
-            acceleration: self.coords(&dx, NQ),
+            position: Self::coords(&self.x, 0),
+            velocity: Self::coords(&self.x, NQ),
+            acceleration: Self::coords(&dx, NQ),
             magnets: [MagnetTruth::default(); MAGNETS],
             rail_m: self.config.disturbances.rail_m(self.t).0,
             wind_force_n: self.config.disturbances.wind_force_n(self.t),
         };
-        for (i, f) in forces.iter().enumerate() {
+        for i in 0..MAGNETS {
+            let on_rail = f.gap_m[i] < 0.0;
             truth.magnets[i] = MagnetTruth {
-                gap_m: f.gap_m,
-                gap_rate_m_s: f.gap_rate_m_s,
-                lateral_offset_m: f.lateral_offset_m,
-                current_a: f.current_a,
-                force_z_n: f.lift_n,
-                force_y_n: f.lateral_n,
-                flux_density_t: f.flux_density_t,
-                coil_voltage_v: self.coil(i, f).0,
-                inductance_h: f.inductance_h,
+                gap_m: f.gap_m[i],
+                gap_rate_m_s: f.gap_rate_m_s[i],
+                lateral_offset_m: f.lateral_offset_m[i],
+                current_a: f.current_a[i],
+                force_z_n: f.lift_n[i],
+                force_y_n: f.lateral_n[i],
+                flux_density_t: f.flux_density_t[i],
+                coil_voltage_v: voltage[i],
+                inductance_h: f.inductance_h[i],
                 accel_m_s2: m.gap_m(i, &truth.acceleration),
-                on_skid: f.on_skid,
-                on_rail: f.on_rail,
+                on_skid: f.gap_m[i] > m.resting_gap_m,
+                on_rail,
             };
-            if f.on_rail && !self.truth.magnets[i].on_rail {
+            if on_rail && !self.truth.magnets[i].on_rail {
                 self.contacts.rail_contacts[i] += 1;
                 self.contacts.first_rail_contact_s.get_or_insert(self.t);
             }
