@@ -9,7 +9,7 @@ mod common;
 
 use common::{Profile, Rig};
 use maglev_controllers::MAGNETS;
-use maglev_sim::disturbance::{GapVariation, LateralRelease, WindGust};
+use maglev_sim::disturbance::{GapVariation, LateralRelease};
 use maglev_sim::Disturbances;
 
 /// Runs `config` lifted at 10 mm until `end_s`, calling `observe(t, rig)`
@@ -41,7 +41,7 @@ struct Gust {
 
 fn gust(config: &str) -> Gust {
     let p = common::params();
-    let g = WindGust::from_params(&p.disturbances.wind_gust);
+    let g = p.disturbances.wind_gust;
     let d = Disturbances {
         wind_gust: Some(g),
         ..Default::default()

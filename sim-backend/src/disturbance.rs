@@ -6,35 +6,17 @@ use std::f64::consts::PI;
 
 use serde::{Deserialize, Serialize};
 
-/// A lateral force at the centre of gravity rising and falling with
-/// 1-cosine edges (MIL-F-8785C shape) and holding its amplitude between.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WindGust {
-    pub amplitude_n: f64,
-    pub start_s: f64,
-    pub end_s: f64,
-    pub rise_s: f64,
-}
+/// The parameter file's gust: a lateral force at the centre of gravity.
+pub use maglev_calibration::params::WindGust;
 
-impl WindGust {
-    pub fn from_params(p: &maglev_calibration::params::WindGust) -> Self {
-        Self {
-            amplitude_n: p.amplitude_n,
-            start_s: p.start_s,
-            end_s: p.end_s,
-            rise_s: p.rise_s,
-        }
-    }
-
-    /// The lateral force at time `t` (N, +y).
-    pub fn force_n(&self, t: f64) -> f64 {
-        let edge = |tau: f64| 0.5 * (1.0 - (PI * (tau / self.rise_s).clamp(0.0, 1.0)).cos());
-        if t <= self.start_s || t >= self.end_s {
-            0.0
-        } else {
-            self.amplitude_n * edge(t - self.start_s).min(edge(self.end_s - t))
-        }
+/// The gust's lateral force at time `t` (N, +y): it rises and falls with
+/// 1-cosine edges of `rise_s` (MIL-F-8785C shape) and holds its amplitude between.
+pub fn gust_force_n(g: &WindGust, t: f64) -> f64 {
+    let edge = |tau: f64| 0.5 * (1.0 - (PI * (tau / g.rise_s).clamp(0.0, 1.0)).cos());
+    if t <= g.start_s || t >= g.end_s {
+        0.0
+    } else {
+        g.amplitude_n * edge(t - g.start_s).min(edge(g.end_s - t))
     }
 }
 
@@ -96,7 +78,7 @@ pub struct Disturbances {
 
 impl Disturbances {
     pub fn wind_force_n(&self, t: f64) -> f64 {
-        self.wind_gust.map_or(0.0, |g| g.force_n(t))
+        self.wind_gust.map_or(0.0, |g| gust_force_n(&g, t))
     }
 
     pub fn rail_m(&self, t: f64) -> (f64, f64) {
