@@ -1,2 +1,22 @@
-//! maglevd (issue 4). Not written yet: this crate holds no logic until the
-//! real-time loop lands.
+//! maglevd (issue 4): the daemon that levitates the bogie. A real-time loop
+//! on its own thread ([`rt`]) runs staged procedures from files
+//! ([`procedure`]) with the controllers of `maglev-controllers`, keeps the
+//! interlocks' hooks ([`interlock`]), and publishes one [`sample::Sample`]
+//! per tick to an MCAP logger on another thread ([`logger`]). [`run`] ties
+//! it together for the CLI and the end-to-end tests.
+
+pub mod config;
+pub mod histogram;
+pub mod interlock;
+pub mod logger;
+pub mod procedure;
+pub mod profile;
+pub mod rt;
+pub mod run;
+pub mod sample;
+
+pub use interlock::{Fault, Reaction};
+pub use procedure::{Procedure, StageKind};
+pub use run::{
+    check, execute, prepare, procedures, run, Backend, DaemonError, RunOptions, RunReport,
+};

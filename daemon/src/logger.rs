@@ -1,0 +1,549 @@
+//! The MCAP logger, on its own thread: it drains the loop's sample and
+//! event rings and writes one file per run.
+//!
+//! - `/maglevd/sample`: every tick, CDR with the ros2msg schema
+//!   `maglevd_msgs/msg/Sample` ([`crate::sample::SAMPLE_SCHEMA`]).
+//! - `/maglevd/stage`, `/maglevd/events`, `/maglevd/dropouts`,
+//!   `/maglevd/summary`: JSON, each with a JSON Schema.
+//! - The config, parameter, channel map, gain and procedure files as
+//!   attachments, and their SHA-256 in the `maglevd.files` metadata record;
+//!   the run's identity in `maglevd.run`.
+//!
+//! zstd chunks are closed and flushed at least every `flush_interval_s`, so
+//! a crash loses at most that. `log_time` is the tick's scheduled time from
+//! the run's UTC start, strictly increasing over the whole file: an event
+//! of tick N is stamped a few ns after sample N. The file is finalized on a
+//! normal end, on SIGINT/SIGTERM (the run lands first), and when a thread
+//! panics (the handle's `Drop`, or the loop's abandoned ring).
+
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::PathBuf;
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use mcap::records::MessageHeader;
+use mcap::{Attachment, Compression, WriteOptions, Writer};
+use rtrb::Consumer;
+use serde_json::{json, Value};
+
+use crate::interlock::Fault;
+use crate::procedure::StageKind;
+use crate::sample::{encode_cdr, Event, EventKind, Sample, SAMPLE_SCHEMA, SAMPLE_SCHEMA_NAME};
+
+pub const SAMPLE_TOPIC: &str = "/maglevd/sample";
+pub const STAGE_TOPIC: &str = "/maglevd/stage";
+pub const EVENTS_TOPIC: &str = "/maglevd/events";
+pub const DROPOUTS_TOPIC: &str = "/maglevd/dropouts";
+pub const SUMMARY_TOPIC: &str = "/maglevd/summary";
+
+/// A file the run used, recorded in the log.
+#[derive(Debug, Clone)]
+pub struct RecordedFile {
+    /// `config`, `params`, `channel_map`, `gains`, `procedure`.
+    pub role: String,
+    pub path: PathBuf,
+    pub sha256_hex: String,
+    pub bytes: Vec<u8>,
+}
+
+/// What the logger needs before it starts.
+pub struct LoggerSetup {
+    pub path: PathBuf,
+    pub files: Vec<RecordedFile>,
+    /// The `maglevd.run` metadata record.
+    pub run_metadata: BTreeMap<String, String>,
+    /// UTC start of the run (ns since the Unix epoch): tick 0's log_time.
+    pub start_epoch_ns: u64,
+    pub period_ns: u64,
+    pub flush_interval: Duration,
+    pub zstd_level: u32,
+    pub chunk_size_bytes: u64,
+}
+
+/// Messages from the main thread once the loop has ended.
+pub enum Control {
+    /// The run summary, written on `/maglevd/summary` before the file is finished.
+    Summary(Value),
+}
+
+/// What the logger reports when it has finished the file.
+#[derive(Debug, Clone, Default)]
+pub struct LoggerReport {
+    pub path: PathBuf,
+    pub samples: u64,
+    pub events: u64,
+    pub dropouts: u64,
+    pub dropped_ticks: u64,
+    pub bytes: u64,
+    pub flushes: u64,
+    /// CPU time the logger thread used (s).
+    pub cpu_s: f64,
+    pub wall_s: f64,
+}
+
+/// The running logger: finish it with [`LoggerHandle::finish`]; dropping it
+/// (on an error path or a panic's unwinding) finishes the file too.
+pub struct LoggerHandle {
+    control: Option<mpsc::Sender<Control>>,
+    thread: Option<JoinHandle<Result<LoggerReport, String>>>,
+}
+
+impl LoggerHandle {
+    /// Sends the summary, waits for the file to be finished.
+    pub fn finish(mut self, summary: Option<Value>) -> Result<LoggerReport, String> {
+        if let (Some(tx), Some(s)) = (self.control.take(), summary) {
+            let _ = tx.send(Control::Summary(s));
+        }
+        self.control = None;
+        match self.thread.take().map(|t| t.join()) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err("the logger thread panicked".into()),
+            None => Err("the logger was already finished".into()),
+        }
+    }
+}
+
+impl Drop for LoggerHandle {
+    fn drop(&mut self) {
+        self.control = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn json_schema(title: &str, properties: Value) -> Vec<u8> {
+    serde_json::to_vec(&json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "type": "object",
+        "properties": properties,
+    }))
+    .expect("schema")
+}
+
+/// Thread CPU time (s) of the calling thread.
+pub fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: writes one timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+struct Channels {
+    sample: u16,
+    stage: u16,
+    events: u16,
+    dropouts: u16,
+    summary: u16,
+}
+
+struct Log {
+    writer: Writer<BufWriter<File>>,
+    ch: Channels,
+    seq: BTreeMap<u16, u32>,
+    last_log_time: u64,
+    start_epoch_ns: u64,
+    period_ns: u64,
+    buf: Vec<u8>,
+    report: LoggerReport,
+}
+
+impl Log {
+    fn open(setup: &LoggerSetup) -> Result<Self, String> {
+        let file = File::create(&setup.path)
+            .map_err(|e| format!("cannot create the log {}: {e}", setup.path.display()))?;
+        let opts = WriteOptions::new()
+            .compression(Some(Compression::Zstd))
+            .compression_level(setup.zstd_level)
+            // Compress in this thread: no zstd workers competing with the loop for a core.
+            .compression_threads(0)
+            .chunk_size(Some(setup.chunk_size_bytes))
+            .profile("ros2")
+            .library(format!("maglevd {}", env!("CARGO_PKG_VERSION")));
+        let mut writer = opts
+            .create(BufWriter::with_capacity(1 << 20, file))
+            .map_err(|e| format!("cannot start the MCAP file: {e}"))?;
+        let e = |e: mcap::McapError| format!("cannot write the MCAP header: {e}");
+        let sample_schema = writer
+            .add_schema(SAMPLE_SCHEMA_NAME, "ros2msg", SAMPLE_SCHEMA.as_bytes())
+            .map_err(e)?;
+        let meta = BTreeMap::new();
+        let sample = writer
+            .add_channel(sample_schema, SAMPLE_TOPIC, "cdr", &meta)
+            .map_err(e)?;
+        let stage_schema = writer
+            .add_schema(
+                "maglevd.StageChange",
+                "jsonschema",
+                &json_schema(
+                    "maglevd.StageChange",
+                    json!({
+                        "tick": {"type": "integer"}, "time_s": {"type": "number"},
+                        "event": {"type": "string", "enum": ["stage_entered", "stage_completed", "stage_failed"]},
+                        "stage": {"type": "string"}, "controlled_landing": {"type": "boolean"},
+                        "reason": {"type": "string"}, "condition": {"type": "string"},
+                        "magnet": {"type": "integer"}, "value": {"type": "number"}, "limit": {"type": "number"}
+                    }),
+                ),
+            )
+            .map_err(e)?;
+        let stage = writer
+            .add_channel(stage_schema, STAGE_TOPIC, "json", &meta)
+            .map_err(e)?;
+        let event_schema = writer
+            .add_schema(
+                "maglevd.Event",
+                "jsonschema",
+                &json_schema(
+                    "maglevd.Event",
+                    json!({
+                        "tick": {"type": "integer"}, "time_s": {"type": "number"},
+                        "event": {"type": "string"}, "fault": {"type": "string"},
+                        "reaction": {"type": "string"}, "magnet": {"type": "integer"},
+                        "value": {"type": "number"}, "succeeded": {"type": "boolean"}
+                    }),
+                ),
+            )
+            .map_err(e)?;
+        let events = writer
+            .add_channel(event_schema, EVENTS_TOPIC, "json", &meta)
+            .map_err(e)?;
+        let dropout_schema = writer
+            .add_schema(
+                "maglevd.Dropout",
+                "jsonschema",
+                &json_schema(
+                    "maglevd.Dropout",
+                    json!({"first_tick": {"type": "integer"}, "count": {"type": "integer"}}),
+                ),
+            )
+            .map_err(e)?;
+        let dropouts = writer
+            .add_channel(dropout_schema, DROPOUTS_TOPIC, "json", &meta)
+            .map_err(e)?;
+        let summary_schema = writer
+            .add_schema(
+                "maglevd.RunSummary",
+                "jsonschema",
+                &json_schema(
+                    "maglevd.RunSummary",
+                    json!({"procedure": {"type": "string"}, "succeeded": {"type": "boolean"},
+                           "stages": {"type": "array"}, "log": {"type": "string"}}),
+                ),
+            )
+            .map_err(e)?;
+        let summary = writer
+            .add_channel(summary_schema, SUMMARY_TOPIC, "json", &meta)
+            .map_err(e)?;
+
+        let e = |e: mcap::McapError| format!("cannot record the run's files: {e}");
+        writer
+            .write_metadata(&mcap::records::Metadata {
+                name: "maglevd.run".into(),
+                metadata: setup.run_metadata.clone(),
+            })
+            .map_err(e)?;
+        let mut files = BTreeMap::new();
+        for f in &setup.files {
+            files.insert(
+                f.role.clone(),
+                format!("{} sha256:{}", f.path.display(), f.sha256_hex),
+            );
+            writer
+                .attach(&Attachment {
+                    log_time: setup.start_epoch_ns,
+                    create_time: setup.start_epoch_ns,
+                    name: format!("{}:{}", f.role, f.path.display()),
+                    media_type: "application/toml".into(),
+                    data: Cow::Borrowed(&f.bytes),
+                })
+                .map_err(e)?;
+        }
+        writer
+            .write_metadata(&mcap::records::Metadata {
+                name: "maglevd.files".into(),
+                metadata: files,
+            })
+            .map_err(e)?;
+        writer.flush().map_err(e)?;
+        Ok(Self {
+            writer,
+            ch: Channels {
+                sample,
+                stage,
+                events,
+                dropouts,
+                summary,
+            },
+            seq: BTreeMap::new(),
+            last_log_time: 0,
+            start_epoch_ns: setup.start_epoch_ns,
+            period_ns: setup.period_ns,
+            buf: Vec::with_capacity(2048),
+            report: LoggerReport {
+                path: setup.path.clone(),
+                ..Default::default()
+            },
+        })
+    }
+
+    /// Writes `data` on `channel` at `log_time` (raised to keep log_time strictly increasing).
+    fn write(&mut self, channel: u16, log_time: u64, data: &[u8]) -> Result<(), String> {
+        let log_time = log_time.max(self.last_log_time + 1);
+        self.last_log_time = log_time;
+        let seq = self.seq.entry(channel).or_insert(0);
+        *seq += 1;
+        self.writer
+            .write_to_known_channel(
+                &MessageHeader {
+                    channel_id: channel,
+                    sequence: *seq,
+                    log_time,
+                    publish_time: log_time,
+                },
+                data,
+            )
+            .map_err(|e| format!("cannot write to the log: {e}"))
+    }
+
+    fn tick_time(&self, tick: u64) -> u64 {
+        self.start_epoch_ns + tick * self.period_ns
+    }
+
+    fn sample(&mut self, s: &Sample) -> Result<(), String> {
+        let mut buf = std::mem::take(&mut self.buf);
+        encode_cdr(s, &mut buf);
+        let r = self.write(self.ch.sample, self.tick_time(s.tick), &buf);
+        self.buf = buf;
+        self.report.samples += 1;
+        r
+    }
+
+    fn dropout(&mut self, first_tick: u64, count: u64) -> Result<(), String> {
+        let v = json!({"first_tick": first_tick, "count": count});
+        self.report.dropouts += 1;
+        self.report.dropped_ticks += count;
+        let data = serde_json::to_vec(&v).expect("json");
+        self.write(self.ch.dropouts, self.tick_time(first_tick), &data)
+    }
+
+    fn event(&mut self, e: &Event) -> Result<(), String> {
+        let time_s = e.tick as f64 * self.period_ns as f64 * 1e-9;
+        let mut v = json!({"tick": e.tick, "time_s": time_s, "event": e.kind.name()});
+        let o = v.as_object_mut().expect("object");
+        match e.kind {
+            EventKind::StageEntered {
+                stage,
+                controlled_landing,
+            } => {
+                o.insert("stage".into(), stage.name().into());
+                o.insert("controlled_landing".into(), controlled_landing.into());
+            }
+            EventKind::StageCompleted { stage } => {
+                o.insert("stage".into(), stage.name().into());
+            }
+            EventKind::StageFailed {
+                stage,
+                reason,
+                condition,
+                magnet,
+                value,
+                limit,
+            } => {
+                o.insert("stage".into(), stage.name().into());
+                o.insert("reason".into(), reason.name().into());
+                o.insert("condition".into(), condition.name().into());
+                o.insert("magnet".into(), magnet.into());
+                o.insert("value".into(), finite(value));
+                o.insert("limit".into(), finite(limit));
+            }
+            EventKind::Fault {
+                fault,
+                reaction,
+                magnet,
+                value,
+            } => {
+                o.insert("fault".into(), fault.name().into());
+                o.insert("reaction".into(), reaction.name().into());
+                o.insert("magnet".into(), magnet.into());
+                o.insert("value".into(), finite(value));
+            }
+            EventKind::Reaction { reaction } => {
+                o.insert("reaction".into(), reaction.name().into());
+            }
+            EventKind::Finished { succeeded } => {
+                o.insert("succeeded".into(), succeeded.into());
+            }
+            EventKind::AbortRequested | EventKind::TestInputStarted => {}
+        }
+        let channel = if e.kind.is_stage_change() {
+            self.ch.stage
+        } else {
+            self.ch.events
+        };
+        self.report.events += 1;
+        let data = serde_json::to_vec(&v).expect("json");
+        self.write(channel, self.tick_time(e.tick) + 1, &data)
+    }
+}
+
+fn finite(v: f64) -> Value {
+    if v.is_finite() {
+        v.into()
+    } else {
+        Value::Null
+    }
+}
+
+/// Starts the logger thread; the file is created before this returns.
+pub fn spawn(
+    setup: LoggerSetup,
+    mut samples: Consumer<Sample>,
+    mut events: Consumer<Event>,
+) -> Result<LoggerHandle, String> {
+    let mut log = Log::open(&setup)?;
+    let (tx, rx) = mpsc::channel::<Control>();
+    let flush_interval = setup.flush_interval;
+    let thread = std::thread::Builder::new()
+        .name("maglevd-logger".into())
+        .spawn(move || -> Result<LoggerReport, String> {
+            let wall = Instant::now();
+            let cpu0 = thread_cpu_s();
+            let mut last_flush = Instant::now();
+            let mut expected_tick = 0u64;
+            let mut result = Ok(());
+            loop {
+                let mut busy = false;
+                while let Ok(s) = samples.pop() {
+                    busy = true;
+                    if s.tick > expected_tick {
+                        result = result.and(log.dropout(expected_tick, s.tick - expected_tick));
+                    }
+                    expected_tick = s.tick + 1;
+                    result = result.and(log.sample(&s));
+                    while let Ok(e) = events.peek() {
+                        if e.tick > s.tick {
+                            break;
+                        }
+                        let e = events.pop().expect("peeked");
+                        result = result.and(log.event(&e));
+                    }
+                    if last_flush.elapsed() >= flush_interval {
+                        break;
+                    }
+                }
+                if last_flush.elapsed() >= flush_interval {
+                    result = result.and(log.writer.flush().map_err(|e| e.to_string()));
+                    log.report.flushes += 1;
+                    last_flush = Instant::now();
+                }
+                if !busy {
+                    if samples.is_abandoned() && samples.is_empty() {
+                        while let Ok(e) = events.pop() {
+                            result = result.and(log.event(&e));
+                        }
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_micros(500));
+                }
+            }
+            // The loop has ended: wait for the summary (or for the main
+            // thread to give up), then finish the file.
+            if let Ok(Control::Summary(v)) = rx.recv() {
+                let data = serde_json::to_vec(&v).expect("json");
+                let t = log.last_log_time + 1;
+                result = result.and(log.write(log.ch.summary, t, &data));
+            }
+            let finish = log.writer.finish().map_err(|e| e.to_string());
+            result = result.and(finish.map(|_| ()));
+            let mut report = log.report;
+            report.cpu_s = thread_cpu_s() - cpu0;
+            report.wall_s = wall.elapsed().as_secs_f64();
+            drop(log.writer);
+            report.bytes = std::fs::metadata(&report.path)
+                .map(|m| m.len())
+                .unwrap_or(0);
+            result.map(|()| report)
+        })
+        .map_err(|e| format!("cannot start the logger thread: {e}"))?;
+    Ok(LoggerHandle {
+        control: Some(tx),
+        thread: Some(thread),
+    })
+}
+
+/// `YYYYMMDDTHHMMSS.mmmZ` for a time in ns since the Unix epoch (UTC).
+pub fn utc_stamp(epoch_ns: u64) -> String {
+    let secs = epoch_ns / 1_000_000_000;
+    let ms = (epoch_ns / 1_000_000) % 1000;
+    let (y, mo, d) = civil_from_days((secs / 86_400) as i64);
+    let s = secs % 86_400;
+    format!(
+        "{y:04}{mo:02}{d:02}T{:02}{:02}{:02}.{ms:03}Z",
+        s / 3600,
+        (s / 60) % 60,
+        s % 60
+    )
+}
+
+/// ISO 8601 for the metadata.
+pub fn utc_iso(epoch_ns: u64) -> String {
+    let secs = epoch_ns / 1_000_000_000;
+    let (y, mo, d) = civil_from_days((secs / 86_400) as i64);
+    let s = secs % 86_400;
+    format!(
+        "{y:04}-{mo:02}-{d:02}T{:02}:{:02}:{:02}.{:09}Z",
+        s / 3600,
+        (s / 60) % 60,
+        s % 60,
+        epoch_ns % 1_000_000_000
+    )
+}
+
+/// Howard Hinnant's days-to-civil algorithm.
+fn civil_from_days(z: i64) -> (i64, u32, u32) {
+    let z = z + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let y = yoe + era * 400;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    (if m <= 2 { y + 1 } else { y }, m, d)
+}
+
+/// Names the stage for a sample's `stage` byte.
+pub fn stage_name(v: u8) -> &'static str {
+    StageKind::STAGES
+        .iter()
+        .find(|s| **s as u8 == v)
+        .map_or("done", |s| s.name())
+}
+
+/// Names a fault byte.
+pub fn fault_name(v: u8) -> &'static str {
+    Fault::from_u8(v).name()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_stamps_are_right() {
+        // 2024-02-29T13:45:06.789Z
+        let ns = 1_709_214_306_789_000_000u64;
+        assert_eq!(utc_stamp(ns), "20240229T134506.789Z");
+        assert_eq!(utc_iso(0), "1970-01-01T00:00:00.000000000Z");
+    }
+}

@@ -1,0 +1,138 @@
+//! `maglevd`: run, check and list levitation procedures.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use clap::{Parser, Subcommand};
+use maglevd::{Backend, RunOptions};
+
+#[derive(Parser)]
+#[command(
+    name = "maglevd",
+    version,
+    about = "The maglev bench daemon: levitation procedures on the bogie or its simulation"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Runs one procedure to its end; exits 0 only if it succeeded.
+    Run {
+        /// A procedure name (see `maglevd procedures`) or a path to a procedure file.
+        procedure: String,
+        #[arg(long, value_enum, default_value = "sim")]
+        backend: Backend,
+        /// The daemon's config file (default: daemon/maglevd.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Where the MCAP log goes (default: the config's log.dir, `runs`).
+        #[arg(long)]
+        log_dir: Option<PathBuf>,
+        /// Hold the simulated bogie to wall-clock time (default: lockstep, as fast as it goes).
+        #[arg(long)]
+        paced: bool,
+        /// The simulated sensors' noise seed: a lockstep run repeats bit for bit.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Abort this many seconds into the run (a drill of the controlled landing).
+        #[arg(long)]
+        abort_after: Option<f64>,
+    },
+    /// Validates every file a run of PROCEDURE would use, without running.
+    Check {
+        procedure: String,
+        #[arg(long, value_enum, default_value = "sim")]
+        backend: Backend,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Lists the procedures, one line each.
+    Procedures {
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Cmd::Run {
+            procedure,
+            backend,
+            config,
+            log_dir,
+            paced,
+            seed,
+            abort_after,
+        } => {
+            let stop = Arc::new(AtomicBool::new(false));
+            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
+                    tracing::warn!("cannot watch signal {sig}: {e}");
+                }
+            }
+            let mut opts = RunOptions::new(&procedure);
+            opts.backend = backend;
+            opts.config = config;
+            opts.log_dir = log_dir;
+            opts.paced = paced;
+            opts.seed = seed;
+            opts.abort_after_s = abort_after;
+            match maglevd::run(&opts, Some(stop)) {
+                Ok(report) => {
+                    print!("{}", report.summary_text());
+                    if report.succeeded {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::from(1)
+                    }
+                }
+                Err(e) => {
+                    eprintln!("maglevd: {e}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Cmd::Check {
+            procedure,
+            backend,
+            config,
+        } => {
+            let mut opts = RunOptions::new(&procedure);
+            opts.backend = backend;
+            opts.config = config;
+            match maglevd::check(&opts) {
+                Ok(text) => {
+                    print!("{text}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("maglevd: {e}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Cmd::Procedures { config } => match maglevd::procedures(config.as_deref()) {
+            Ok(text) => {
+                print!("{text}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("maglevd: {e}");
+                ExitCode::from(2)
+            }
+        },
+    }
+}

@@ -1,0 +1,1226 @@
+//! The real-time loop (DESIGN.md, "The data path of one tick"): read,
+//! convert, estimate, procedure, control, interlocks, amplifier model,
+//! write, publish. It runs on its own thread and owns its data. Inside the
+//! loop nothing allocates, no lock is shared, nothing is logged through
+//! `tracing`, and no I/O happens but the DAQ's. Commands come in and
+//! samples and events leave through bounded SPSC rings (`rtrb`).
+//!
+//! Timing: in lockstep (simulated, virtual time) the loop never sleeps and
+//! waits for the logger when a ring is full, so the log is complete. Paced,
+//! it sleeps to absolute deadlines (`clock_nanosleep`, CLOCK_MONOTONIC,
+//! TIMER_ABSTIME); a full ring then drops and counts, never waits.
+
+use maglev_calibration::BogieParams;
+use maglev_controllers::{Controller, Geometry, Measurements, Mode, Setpoints};
+use maglev_drivers::{Daq, InputScan, OutputFrame, SensorModels, SignalIndex};
+use rtrb::{Consumer, Producer};
+
+use crate::config::RealtimeConfig;
+use crate::histogram::Histogram;
+use crate::interlock::{Fault, Interlocks, Reaction};
+use crate::procedure::{ProcedureFile, StageKind, TestInput};
+use crate::profile::Ramp;
+use crate::sample::{Condition, Event, EventKind, FailReason, Sample, LATERALS, MAGNETS};
+
+/// What other threads may ask of the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Command {
+    /// Abort the procedure: a controlled landing, then disarm.
+    Abort,
+}
+
+/// How the loop keeps time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Timing {
+    /// Virtual time: one tick per DAQ scan, no sleeping (simulated backend).
+    Lockstep,
+    /// Absolute deadlines on CLOCK_MONOTONIC.
+    Paced,
+}
+
+/// Monotonic time in nanoseconds (CLOCK_MONOTONIC, the clock the deadlines use).
+#[inline]
+pub fn mono_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until the absolute CLOCK_MONOTONIC time `deadline_ns`.
+fn sleep_until(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: a valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+        let rc = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
+        if rc != libc::EINTR {
+            break;
+        }
+    }
+}
+
+/// Applies the real-time options to the calling thread. Returns one
+/// warning per option the OS refused (the caller logs them; the run goes on).
+pub fn apply_realtime(rt: &RealtimeConfig) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if rt.mlockall {
+        // SAFETY: plain syscall with flags.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if rc != 0 {
+            warnings.push(format!(
+                "mlockall refused ({}): pages may be swapped out; raise RLIMIT_MEMLOCK or grant CAP_IPC_LOCK",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if let Some(prio) = rt.sched_fifo_priority {
+        let param = libc::sched_param {
+            sched_priority: prio,
+        };
+        // SAFETY: pthread_self is the calling thread; param is valid.
+        let rc =
+            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+        if rc != 0 {
+            warnings.push(format!(
+                "SCHED_FIFO priority {prio} refused ({}): the loop runs with normal scheduling; grant CAP_SYS_NICE or an rtprio limit",
+                std::io::Error::from_raw_os_error(rc)
+            ));
+        }
+    }
+    if let Some(cpu) = rt.cpu {
+        // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET bounds-checks nothing,
+        // so the index is checked against CPU_SETSIZE first.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            if cpu < libc::CPU_SETSIZE as usize {
+                libc::CPU_SET(cpu, &mut set);
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+            } else {
+                -1
+            }
+        };
+        if rc != 0 {
+            warnings.push(format!(
+                "pinning the loop to CPU {cpu} refused ({}): it may migrate between CPUs",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    warnings
+}
+
+/// The modal estimator: heave, roll, pitch, twist from the active gaps and
+/// lateral, yaw from the two lasers, by the least-squares inverse of the
+/// geometry's sensitivities (T1 of Eq. 4.26 over all six modes), with
+/// filtered rates. Built once; `update` is a fixed 6 x 8 product.
+#[derive(Debug, Clone)]
+pub struct Estimator {
+    t1: [[f64; MAGNETS + LATERALS]; 6],
+    inputs: [f64; MAGNETS + LATERALS],
+    pub modes: [f64; 6],
+    pub rates: [f64; 6],
+    alpha: f64,
+    dt: f64,
+    started: bool,
+}
+
+impl Estimator {
+    /// `rate_cutoff_hz`: the first-order low-pass on the differenced modes.
+    pub fn new(geometry: &Geometry, dt: f64, rate_cutoff_hz: f64) -> Result<Self, String> {
+        let obs = geometry.observation(&Mode::ALL);
+        let pinv = obs
+            .pseudo_inverse(1e-12)
+            .map_err(|e| format!("the modal estimator's T1 cannot be formed: {e}"))?;
+        let mut t1 = [[0.0; MAGNETS + LATERALS]; 6];
+        let active: Vec<usize> = geometry.active_indices().collect();
+        for (r, row) in t1.iter_mut().enumerate() {
+            for (k, &i) in active.iter().enumerate() {
+                row[i] = pinv[(r, k)];
+            }
+            for l in 0..LATERALS {
+                row[MAGNETS + l] = pinv[(r, active.len() + l)];
+            }
+        }
+        Ok(Self {
+            t1,
+            inputs: [0.0; MAGNETS + LATERALS],
+            modes: [0.0; 6],
+            rates: [0.0; 6],
+            alpha: 1.0 - (-2.0 * std::f64::consts::PI * rate_cutoff_hz * dt).exp(),
+            dt,
+            started: false,
+        })
+    }
+
+    #[inline]
+    pub fn update(&mut self, m: &Measurements) {
+        for i in 0..MAGNETS {
+            if m.magnet_valid[i] && m.gap_m[i].is_finite() {
+                self.inputs[i] = m.gap_m[i];
+            }
+        }
+        for l in 0..LATERALS {
+            if m.lateral_valid[l] && m.lateral_m[l].is_finite() {
+                self.inputs[MAGNETS + l] = m.lateral_m[l];
+            }
+        }
+        for r in 0..6 {
+            let mut v = 0.0;
+            for k in 0..MAGNETS + LATERALS {
+                v += self.t1[r][k] * self.inputs[k];
+            }
+            if self.started {
+                let d = (v - self.modes[r]) / self.dt;
+                self.rates[r] += self.alpha * (d - self.rates[r]);
+            }
+            self.modes[r] = v;
+        }
+        self.started = true;
+    }
+}
+
+/// Per stage and magnet: gap error (measured minus setpoint), peak current
+/// and peak flux density, accumulated in the loop without allocation.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MagnetStats {
+    pub samples: u64,
+    pub sum_sq_error_m2: f64,
+    pub max_abs_error_m: f64,
+    pub peak_current_a: f64,
+    pub peak_flux_density_t: f64,
+}
+
+impl MagnetStats {
+    pub fn rms_error_m(&self) -> f64 {
+        if self.samples == 0 {
+            0.0
+        } else {
+            (self.sum_sq_error_m2 / self.samples as f64).sqrt()
+        }
+    }
+}
+
+/// Accumulated per stage: ticks spent and the magnets' figures.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StageStats {
+    pub ticks: u64,
+    pub entered: bool,
+    pub magnets: [MagnetStats; MAGNETS],
+}
+
+/// The procedure compiled for the loop: plain `Copy` data.
+#[derive(Debug, Clone, Copy)]
+pub struct Plan {
+    pub file: ProcedureFileCopy,
+    pub resting_m: f64,
+    pub nominal_m: f64,
+    pub min_safe_m: f64,
+    pub max_safe_m: f64,
+    pub lift: Ramp,
+}
+
+/// The parts of the procedure file the loop uses (all `Copy`).
+#[derive(Debug, Clone, Copy)]
+pub struct ProcedureFileCopy {
+    pub preflight: crate::procedure::Preflight,
+    pub arm: crate::procedure::Arm,
+    pub lift: crate::procedure::Lift,
+    pub hold: crate::procedure::Hold,
+    pub land: crate::procedure::Land,
+    pub disarm: crate::procedure::Disarm,
+}
+
+impl Plan {
+    pub fn new(p: &ProcedureFile, params: &BogieParams) -> Self {
+        Self {
+            file: ProcedureFileCopy {
+                preflight: p.preflight,
+                arm: p.arm,
+                lift: p.lift,
+                hold: p.hold,
+                land: p.land,
+                disarm: p.disarm,
+            },
+            resting_m: params.gap.resting_m,
+            nominal_m: params.gap.nominal_m,
+            min_safe_m: params.gap.min_safe_m,
+            max_safe_m: params.gap.max_safe_m,
+            lift: Ramp {
+                from: params.gap.resting_m,
+                to: params.gap.nominal_m,
+                duration_s: p.lift.duration_s,
+            },
+        }
+    }
+
+    /// The earliest time (s from the loop's start) the hold can begin: the
+    /// simulated disturbances are scheduled from it.
+    pub fn planned_hold_start_s(&self) -> f64 {
+        let f = &self.file;
+        f.preflight.settle_s + f.arm.duration_s + f.lift.duration_s + f.lift.settle_s
+    }
+}
+
+/// Everything the loop needs, built before it starts.
+pub struct LoopSetup {
+    pub plan: Plan,
+    pub models: SensorModels,
+    pub index: SignalIndex,
+    pub controller: Box<dyn Controller>,
+    pub active: [bool; MAGNETS],
+    pub estimator: Estimator,
+    pub timing: Timing,
+    pub period_ns: u64,
+    pub max_consecutive_overruns: u32,
+    /// Abort at this tick (a drill, or a test of the landing path).
+    pub abort_at_tick: Option<u64>,
+    /// Give up after this many ticks whatever the stage (a backstop).
+    pub max_ticks: u64,
+    pub realtime: RealtimeConfig,
+}
+
+/// The rings of the loop.
+pub struct LoopIo {
+    pub samples: Producer<Sample>,
+    pub events: Producer<Event>,
+    pub commands: Consumer<Command>,
+}
+
+/// How the run ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Failure {
+    pub stage: StageKind,
+    pub reason: FailReason,
+    pub condition: Condition,
+    pub magnet: u8,
+    pub value: f64,
+    pub limit: f64,
+    pub tick: u64,
+}
+
+/// What the loop hands back when it ends.
+#[derive(Debug, Clone)]
+pub struct LoopReport {
+    pub ticks: u64,
+    pub succeeded: bool,
+    /// The first stage failure (timeout, broken condition, interlock, abort).
+    pub failure: Option<Failure>,
+    pub interlocks: Interlocks,
+    pub aborted: bool,
+    pub stages: [StageStats; 6],
+    pub compute: Histogram,
+    /// The whole tick's work: read to publish (everything but the wait).
+    pub tick: Histogram,
+    pub latency: Histogram,
+    pub read: Histogram,
+    pub write: Histogram,
+    pub overruns: u64,
+    pub dropped_samples: u64,
+    pub dropped_events: u64,
+    /// Ticks the loop waited for the logger (lockstep only).
+    pub logger_waits: u64,
+    pub final_gap_m: [f64; MAGNETS],
+    pub final_current_a: [f64; MAGNETS],
+    /// When the hold actually began (s), for the disturbance schedule.
+    pub hold_started_s: Option<f64>,
+    pub realtime_warnings: Vec<String>,
+    pub wall_s: f64,
+}
+
+/// The procedure's state machine, inside the loop.
+struct Sequencer {
+    stage: StageKind,
+    stage_start: u64,
+    /// Tick since which the stage's exit conditions have held.
+    holding_since: Option<u64>,
+    controlled_landing: bool,
+    failure: Option<Failure>,
+    land_from: [f64; MAGNETS],
+    land_to: f64,
+    sp: Setpoints,
+    test_started: bool,
+    hold_started_tick: Option<u64>,
+    /// The present stage has failed (it is then not reported as completed).
+    stage_failed: bool,
+    /// The controller has been started (the lift began).
+    lifted: bool,
+}
+
+/// What the sequencer wants this tick.
+struct StageOutput {
+    enable: bool,
+    controller_on: bool,
+    reset_controller: bool,
+    current_scale: f64,
+}
+
+/// The first condition that fails among the checks, with magnet and value.
+struct Check {
+    condition: Condition,
+    magnet: u8,
+    value: f64,
+    limit: f64,
+}
+
+fn first_failing<const N: usize>(items: [(bool, Condition, u8, f64, f64); N]) -> Option<Check> {
+    items
+        .iter()
+        .find(|(ok, ..)| !ok)
+        .map(|&(_, condition, magnet, value, limit)| Check {
+            condition,
+            magnet,
+            value,
+            limit,
+        })
+}
+
+/// Each active magnet's |x_i - target_i| against `limit`: the worst one.
+fn worst(active: &[bool; MAGNETS], valid: &[bool; MAGNETS], f: impl Fn(usize) -> f64) -> (u8, f64) {
+    let mut w = (0u8, 0.0f64);
+    for i in 0..MAGNETS {
+        if active[i] {
+            let v = if valid[i] { f(i).abs() } else { f64::INFINITY };
+            if v > w.1 || w.0 == 0 {
+                w = ((i + 1) as u8, v);
+            }
+        }
+    }
+    w
+}
+
+struct TickInputs<'a> {
+    tick: u64,
+    dt: f64,
+    m: &'a Measurements,
+    reaction: Reaction,
+    abort: bool,
+    estop: bool,
+    amp_fault: bool,
+    active: &'a [bool; MAGNETS],
+}
+
+impl Sequencer {
+    fn new(plan: &Plan) -> Self {
+        Self {
+            stage: StageKind::Preflight,
+            stage_start: 0,
+            holding_since: None,
+            controlled_landing: false,
+            failure: None,
+            land_from: [plan.resting_m; MAGNETS],
+            land_to: plan.resting_m + plan.file.land.beyond_resting_m,
+            sp: Setpoints::common_gap(plan.resting_m),
+            test_started: false,
+            hold_started_tick: None,
+            stage_failed: false,
+            lifted: false,
+        }
+    }
+
+    fn enter(&mut self, stage: StageKind, tick: u64, events: &mut EventSink) {
+        if self.stage != stage && self.stage != StageKind::Done && !self.stage_failed {
+            events.push(tick, EventKind::StageCompleted { stage: self.stage });
+        }
+        self.stage_failed = false;
+        self.stage = stage;
+        self.stage_start = tick;
+        self.holding_since = None;
+        if stage != StageKind::Done {
+            events.push(
+                tick,
+                EventKind::StageEntered {
+                    stage,
+                    controlled_landing: self.controlled_landing,
+                },
+            );
+        }
+    }
+
+    fn fail(
+        &mut self,
+        tick: u64,
+        reason: FailReason,
+        check: Option<Check>,
+        events: &mut EventSink,
+    ) {
+        let c = check.unwrap_or(Check {
+            condition: Condition::None,
+            magnet: 0,
+            value: 0.0,
+            limit: 0.0,
+        });
+        let f = Failure {
+            stage: self.stage,
+            reason,
+            condition: c.condition,
+            magnet: c.magnet,
+            value: c.value,
+            limit: c.limit,
+            tick,
+        };
+        events.push(
+            tick,
+            EventKind::StageFailed {
+                stage: self.stage,
+                reason,
+                condition: c.condition,
+                magnet: c.magnet,
+                value: c.value,
+                limit: c.limit,
+            },
+        );
+        if self.failure.is_none() {
+            self.failure = Some(f);
+        }
+        self.stage_failed = true;
+        self.controlled_landing = true;
+        let next = match self.stage {
+            StageKind::Preflight | StageKind::Arm => StageKind::Disarm,
+            StageKind::Lift | StageKind::Hold => StageKind::Land,
+            StageKind::Land => StageKind::Disarm,
+            StageKind::Disarm | StageKind::Done => StageKind::Done,
+        };
+        self.start(next, tick, events);
+    }
+
+    /// Enters `next` with its entry actions.
+    fn start(&mut self, next: StageKind, tick: u64, events: &mut EventSink) {
+        if next == StageKind::Land {
+            self.land_from = self.sp.gap_m;
+        }
+        if next == StageKind::Hold {
+            self.hold_started_tick = Some(tick);
+        }
+        self.enter(next, tick, events);
+    }
+
+    /// Whether `ok` has held for `need_s` (tracking the start of the run of ticks).
+    fn held_for(&mut self, ok: bool, tick: u64, dt: f64, need_s: f64) -> bool {
+        if !ok {
+            self.holding_since = None;
+            return false;
+        }
+        let since = *self.holding_since.get_or_insert(tick);
+        (tick - since) as f64 * dt + 1e-9 >= need_s
+    }
+
+    fn step(&mut self, plan: &Plan, inp: &TickInputs, events: &mut EventSink) -> StageOutput {
+        let tick = inp.tick;
+        let dt = inp.dt;
+        let m = inp.m;
+        let f = &plan.file;
+        // Interlocks and aborts first: they decide the stage.
+        if inp.reaction == Reaction::SafeOff && self.stage != StageKind::Done {
+            if self.failure.is_none() {
+                self.fail_without_transition(tick, FailReason::Interlock, events);
+            }
+            self.controlled_landing = true;
+            self.enter(StageKind::Done, tick, events);
+        } else if inp.reaction >= Reaction::Land
+            && matches!(
+                self.stage,
+                StageKind::Preflight | StageKind::Arm | StageKind::Lift | StageKind::Hold
+            )
+        {
+            let reason = if inp.abort {
+                FailReason::Abort
+            } else {
+                FailReason::Interlock
+            };
+            self.fail(tick, reason, None, events);
+        }
+        let t = (tick - self.stage_start) as f64 * dt;
+        let active = inp.active;
+        let mut out = StageOutput {
+            enable: false,
+            controller_on: false,
+            reset_controller: false,
+            current_scale: 1.0,
+        };
+        match self.stage {
+            StageKind::Preflight => {
+                self.sp = Setpoints::common_gap(plan.resting_m);
+                let p = &f.preflight;
+                let gap = worst(active, &m.magnet_valid, |i| m.gap_m[i] - plan.resting_m);
+                let hall = worst(active, &m.magnet_valid, |i| m.flux_density_t[i]);
+                let lat = worst(
+                    &[true, true, false, false, false, false],
+                    &[
+                        m.lateral_valid[0],
+                        m.lateral_valid[1],
+                        false,
+                        false,
+                        false,
+                        false,
+                    ],
+                    |l| m.lateral_m[l],
+                );
+                let check = first_failing([
+                    (!inp.estop, Condition::EStopReleased, 0, 1.0, 0.0),
+                    (!inp.amp_fault, Condition::AmplifierFaultClear, 0, 1.0, 0.0),
+                    (
+                        gap.1 <= p.gap_tolerance_m,
+                        Condition::GapsAtRest,
+                        gap.0,
+                        gap.1,
+                        p.gap_tolerance_m,
+                    ),
+                    (
+                        hall.1 <= p.hall_max_t,
+                        Condition::HallNearZero,
+                        hall.0,
+                        hall.1,
+                        p.hall_max_t,
+                    ),
+                    (
+                        lat.1 <= p.lateral_max_m,
+                        Condition::LateralNearZero,
+                        lat.0,
+                        lat.1,
+                        p.lateral_max_m,
+                    ),
+                ]);
+                if self.held_for(check.is_none(), tick, dt, p.settle_s) {
+                    self.start(StageKind::Arm, tick, events);
+                } else if t >= p.timeout_s {
+                    self.fail(tick, FailReason::Timeout, check, events);
+                }
+            }
+            StageKind::Arm => {
+                out.enable = true;
+                let a = &f.arm;
+                let cur = worst(active, &[true; MAGNETS], |i| m.current_a[i]);
+                let check = first_failing([
+                    (!inp.amp_fault, Condition::AmplifierFaultClear, 0, 1.0, 0.0),
+                    (
+                        cur.1 <= a.current_max_a,
+                        Condition::CurrentsNearZero,
+                        cur.0,
+                        cur.1,
+                        a.current_max_a,
+                    ),
+                ]);
+                if check.is_some() {
+                    self.fail(tick, FailReason::ConditionBroken, check, events);
+                } else if t + 1e-9 >= a.duration_s {
+                    self.start(StageKind::Lift, tick, events);
+                    out.reset_controller = true;
+                    self.lifted = true;
+                    self.sp = Setpoints::common_gap(plan.lift.at(0.0));
+                } else if t >= a.timeout_s {
+                    self.fail(tick, FailReason::Timeout, None, events);
+                }
+            }
+            StageKind::Lift => {
+                out.enable = true;
+                out.controller_on = true;
+                let l = &f.lift;
+                self.sp = Setpoints::common_gap(plan.lift.at(t));
+                if t + 1e-9 >= l.duration_s {
+                    let err = worst(active, &m.magnet_valid, |i| m.gap_m[i] - plan.nominal_m);
+                    let ok = err.1 <= l.settle_tolerance_m;
+                    if self.held_for(ok, tick, dt, l.settle_s) {
+                        self.start(StageKind::Hold, tick, events);
+                    } else if t >= l.timeout_s {
+                        let check = Check {
+                            condition: Condition::GapsSettled,
+                            magnet: err.0,
+                            value: err.1,
+                            limit: l.settle_tolerance_m,
+                        };
+                        self.fail(tick, FailReason::Timeout, Some(check), events);
+                    }
+                }
+            }
+            StageKind::Hold => {
+                out.enable = true;
+                out.controller_on = true;
+                let h = &f.hold;
+                let offset = h.test_input.map_or(0.0, |ti| ti.gap_offset_m(t));
+                if let Some(ti) = h.test_input {
+                    if !self.test_started && t >= ti.start_s() {
+                        self.test_started = true;
+                        events.push(tick, EventKind::TestInputStarted);
+                    }
+                }
+                let prev = self.sp;
+                self.sp = Setpoints::common_gap(plan.nominal_m + offset);
+                // Judge the measured gaps against the setpoints they answer.
+                let err = worst(active, &m.magnet_valid, |i| m.gap_m[i] - prev.gap_m[i]);
+                if err.1 > h.max_gap_error_m {
+                    let check = Check {
+                        condition: Condition::GapErrorWithinLimit,
+                        magnet: err.0,
+                        value: err.1,
+                        limit: h.max_gap_error_m,
+                    };
+                    self.fail(tick, FailReason::ConditionBroken, Some(check), events);
+                } else if t + 1e-9 >= h.duration_s {
+                    self.start(StageKind::Land, tick, events);
+                }
+            }
+            StageKind::Land => {
+                out.enable = true;
+                out.controller_on = true;
+                let d = &f.land;
+                for i in 0..MAGNETS {
+                    self.sp.gap_m[i] = Ramp {
+                        from: self.land_from[i],
+                        to: self.land_to,
+                        duration_s: d.duration_s,
+                    }
+                    .at(t);
+                }
+                self.sp.lateral_m = 0.0;
+                self.sp.yaw_rad = 0.0;
+                if t + 1e-9 >= d.duration_s {
+                    let low = worst(active, &m.magnet_valid, |i| {
+                        (plan.resting_m - d.landed_tolerance_m - m.gap_m[i]).max(0.0)
+                    });
+                    if self.held_for(low.1 <= 0.0, tick, dt, d.settle_s) {
+                        self.start(StageKind::Disarm, tick, events);
+                    } else if t >= d.timeout_s {
+                        let check = Check {
+                            condition: Condition::GapsLanded,
+                            magnet: low.0,
+                            value: low.1,
+                            limit: d.landed_tolerance_m,
+                        };
+                        self.fail(tick, FailReason::Timeout, Some(check), events);
+                    }
+                }
+            }
+            StageKind::Disarm => {
+                let x = &f.disarm;
+                self.sp = Setpoints::common_gap(self.land_to);
+                // Before a lift the controller never ran: nothing to ramp down.
+                let ramping = self.lifted && t < x.current_ramp_s;
+                out.enable = ramping;
+                out.controller_on = ramping;
+                out.current_scale = if x.current_ramp_s > 0.0 {
+                    (1.0 - t / x.current_ramp_s).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                if !ramping {
+                    let cur = worst(&[true; MAGNETS], &[true; MAGNETS], |i| m.current_a[i]);
+                    if cur.1 <= x.current_below_a {
+                        self.enter(StageKind::Done, tick, events);
+                    } else if t >= x.timeout_s {
+                        let check = Check {
+                            condition: Condition::CurrentsNearZero,
+                            magnet: cur.0,
+                            value: cur.1,
+                            limit: x.current_below_a,
+                        };
+                        self.fail(tick, FailReason::Timeout, Some(check), events);
+                    }
+                }
+            }
+            StageKind::Done => {}
+        }
+        out
+    }
+
+    fn fail_without_transition(&mut self, tick: u64, reason: FailReason, events: &mut EventSink) {
+        self.stage_failed = true;
+        events.push(
+            tick,
+            EventKind::StageFailed {
+                stage: self.stage,
+                reason,
+                condition: Condition::None,
+                magnet: 0,
+                value: 0.0,
+                limit: 0.0,
+            },
+        );
+        self.failure = Some(Failure {
+            stage: self.stage,
+            reason,
+            condition: Condition::None,
+            magnet: 0,
+            value: 0.0,
+            limit: 0.0,
+            tick,
+        });
+    }
+}
+
+/// The event ring with the loop's drop policy.
+struct EventSink {
+    ring: Producer<Event>,
+    lockstep: bool,
+    dropped: u64,
+    waits: u64,
+}
+
+impl EventSink {
+    fn push(&mut self, tick: u64, kind: EventKind) {
+        let mut ev = Event { tick, kind };
+        loop {
+            match self.ring.push(ev) {
+                Ok(()) => return,
+                Err(rtrb::PushError::Full(back)) => {
+                    if self.lockstep && !self.ring.is_abandoned() {
+                        self.waits += 1;
+                        std::thread::yield_now();
+                        ev = back;
+                    } else {
+                        self.dropped += 1;
+                        return;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Writes a safe frame (zero currents, amplifiers disabled, no heartbeat)
+/// when dropped: at the loop's end and if it panics.
+struct SafeOffOnDrop<'a, D: Daq> {
+    daq: &'a mut D,
+    index: SignalIndex,
+}
+
+impl<D: Daq> Drop for SafeOffOnDrop<'_, D> {
+    fn drop(&mut self) {
+        let mut out = OutputFrame::default();
+        self.index.amplifier_enable.drive(&mut out.do_bits, false);
+        let _ = self.daq.write(&out);
+    }
+}
+
+/// Converts one scan to SI with the health flags (Rig::measure in the
+/// controllers' tests is the same conversion).
+#[inline]
+fn convert(
+    models: &SensorModels,
+    ix: &SignalIndex,
+    scan: &InputScan,
+    m: &mut Measurements,
+) -> bool {
+    let v = &scan.ai_v;
+    let mut monitors_ok = true;
+    for i in 0..MAGNETS {
+        let gap = models.gap[i].to_si(v[ix.gap[i]]);
+        let hall = models.hall[i].to_si(v[ix.hall[i]]);
+        m.magnet_valid[i] = gap.is_ok() && hall.is_ok();
+        m.gap_m[i] = gap.unwrap_or(f64::NAN);
+        m.flux_density_t[i] = hall.unwrap_or(f64::NAN);
+        match models.accel[i].to_si(v[ix.accel[i]]) {
+            Ok(a) => m.accel_m_s2[i] = a,
+            Err(_) => monitors_ok = false,
+        }
+        match models.current_monitor[i].to_si(v[ix.current_monitor[i]]) {
+            Ok(c) => m.current_a[i] = c,
+            Err(_) => monitors_ok = false,
+        }
+    }
+    for l in 0..LATERALS {
+        let y = models.lateral[l].to_si(v[ix.lateral[l]]);
+        m.lateral_valid[l] = y.is_ok();
+        m.lateral_m[l] = y.unwrap_or(f64::NAN);
+    }
+    monitors_ok
+}
+
+/// Runs the loop until the procedure is done. Call on the loop's own thread.
+pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopReport {
+    let realtime_warnings = apply_realtime(&setup.realtime);
+    for w in &realtime_warnings {
+        tracing::warn!("{w}");
+    }
+    let LoopIo {
+        samples: mut sample_ring,
+        events,
+        mut commands,
+    } = io;
+    let lockstep = setup.timing == Timing::Lockstep;
+    let mut events = EventSink {
+        ring: events,
+        lockstep,
+        dropped: 0,
+        waits: 0,
+    };
+    let plan = setup.plan;
+    let index = setup.index;
+    let models = setup.models;
+    let active = setup.active;
+    let period_ns = setup.period_ns;
+    let dt = period_ns as f64 * 1e-9;
+    let guard = SafeOffOnDrop { daq, index };
+
+    let mut report_compute = Histogram::new();
+    let mut report_tick = Histogram::new();
+    let mut report_latency = Histogram::new();
+    let mut report_read = Histogram::new();
+    let mut report_write = Histogram::new();
+    let mut stages = [StageStats::default(); 6];
+    let mut seq = Sequencer::new(&plan);
+    let mut interlocks = Interlocks::default();
+    let mut scan = InputScan::default();
+    let mut m = Measurements::at([0.0; MAGNETS], [0.0; MAGNETS]);
+    let mut out = OutputFrame::default();
+    let mut sample = Sample::default();
+    let mut abort = false;
+    let mut daq_error = false;
+    let mut overrun_last = false;
+    let mut consecutive_overruns = 0u32;
+    let mut overruns = 0u64;
+    let mut dropped_samples = 0u64;
+    let mut logger_waits = 0u64;
+    let mut heartbeat = false;
+    let mut tick = 0u64;
+    let wall_start = std::time::Instant::now();
+    let start_ns = mono_ns() + if lockstep { 0 } else { 2 * period_ns };
+    events.push(
+        0,
+        EventKind::StageEntered {
+            stage: StageKind::Preflight,
+            controlled_landing: false,
+        },
+    );
+
+    loop {
+        // 1. Wake at the deadline.
+        let deadline = start_ns + tick * period_ns;
+        let wake_latency_ns = if lockstep {
+            0
+        } else {
+            sleep_until(deadline);
+            mono_ns().saturating_sub(deadline)
+        };
+        // 2. Read, timed here.
+        let t0 = mono_ns();
+        let read_ok = guard.daq.read_scan(&mut scan).is_ok();
+        let t1 = mono_ns();
+        // 3. Convert.
+        let monitors_ok = convert(&models, &index, &scan, &mut m);
+        // 4. Estimate.
+        setup.estimator.update(&m);
+        // Commands from other threads.
+        while let Ok(cmd) = commands.pop() {
+            match cmd {
+                Command::Abort => {
+                    if !abort {
+                        abort = true;
+                        events.push(tick, EventKind::AbortRequested);
+                    }
+                }
+            }
+        }
+        if setup.abort_at_tick == Some(tick) && !abort {
+            abort = true;
+            events.push(tick, EventKind::AbortRequested);
+        }
+        // 5. Interlocks: this tick's faults, latched.
+        let estop = index.estop.is_asserted(scan.di);
+        let amp_fault = index.amplifier_fault.is_asserted(scan.di);
+        let mut faults = 0u32;
+        let (mut fault_magnet, mut fault_value) = (0u8, 0.0f64);
+        for i in 0..MAGNETS {
+            if !active[i] {
+                continue;
+            }
+            if !m.magnet_valid[i] {
+                faults |= Fault::SensorInvalid.bit();
+                fault_magnet = (i + 1) as u8;
+            } else if m.gap_m[i] < plan.min_safe_m {
+                faults |= Fault::GapBelowMinSafe.bit();
+                (fault_magnet, fault_value) = ((i + 1) as u8, m.gap_m[i]);
+            } else if m.gap_m[i] > plan.max_safe_m {
+                faults |= Fault::GapAboveMaxSafe.bit();
+                (fault_magnet, fault_value) = ((i + 1) as u8, m.gap_m[i]);
+            }
+        }
+        if !m.lateral_valid[0] || !m.lateral_valid[1] {
+            faults |= Fault::SensorInvalid.bit();
+        }
+        if !monitors_ok {
+            faults |= Fault::MonitorInvalid.bit();
+        }
+        if estop {
+            faults |= Fault::EStop.bit();
+        }
+        if amp_fault {
+            faults |= Fault::AmplifierFault.bit();
+        }
+        if !read_ok || daq_error {
+            faults |= Fault::DaqError.bit();
+        }
+        if overrun_last {
+            faults |= Fault::Overrun.bit();
+        }
+        if consecutive_overruns > setup.max_consecutive_overruns {
+            faults |= Fault::OverrunsRepeated.bit();
+        }
+        if seq.failure.is_some() {
+            faults |= Fault::StageFailed.bit();
+        }
+        if abort {
+            faults |= Fault::OperatorAbort.bit();
+        }
+        let upd = interlocks.update(tick, faults);
+        if upd.raised != 0 {
+            for f in Fault::ALL {
+                if upd.raised & f.bit() != 0 {
+                    events.push(
+                        tick,
+                        EventKind::Fault {
+                            fault: f,
+                            reaction: f.reaction(),
+                            magnet: fault_magnet,
+                            value: fault_value,
+                        },
+                    );
+                }
+            }
+        }
+        if upd.reaction_rose {
+            events.push(
+                tick,
+                EventKind::Reaction {
+                    reaction: interlocks.reaction,
+                },
+            );
+        }
+        // 6. Procedure: the setpoints and enables of this tick.
+        let stage_in_force = seq.stage;
+        let so = seq.step(
+            &plan,
+            &TickInputs {
+                tick,
+                dt,
+                m: &m,
+                reaction: interlocks.reaction,
+                abort,
+                estop,
+                amp_fault,
+                active: &active,
+            },
+            &mut events,
+        );
+        // 7. Control.
+        if so.reset_controller {
+            setup.controller.reset(&m, &seq.sp);
+        }
+        let mut cmd = [0.0; MAGNETS];
+        if so.controller_on {
+            cmd = setup.controller.step(&m, &seq.sp).current_command_a;
+            for c in &mut cmd {
+                *c *= so.current_scale;
+            }
+        }
+        let mut enable = so.enable;
+        if interlocks.reaction == Reaction::SafeOff || seq.stage == StageKind::Done {
+            cmd = [0.0; MAGNETS];
+            enable = false;
+        }
+        // 8. Amplifier model: volts, enable and heartbeat lines.
+        out.ao_v = [0.0; maglev_drivers::MAX_AO_CHANNELS];
+        for i in 0..MAGNETS {
+            out.ao_v[index.current_command[i]] = models.current_command[i].to_volts(cmd[i]);
+        }
+        out.do_bits = 0;
+        index.amplifier_enable.drive(&mut out.do_bits, enable);
+        heartbeat = !heartbeat && interlocks.reaction != Reaction::SafeOff;
+        index.heartbeat.drive(&mut out.do_bits, heartbeat);
+        // 9. Write, timed here.
+        let t2 = mono_ns();
+        daq_error = guard.daq.write(&out).is_err();
+        let t3 = mono_ns();
+
+        // Statistics of the stage this tick ran in.
+        let st = &mut stages[stage_in_force.index().min(5)];
+        st.ticks += 1;
+        st.entered = true;
+        for i in 0..MAGNETS {
+            if !active[i] {
+                continue;
+            }
+            let ms = &mut st.magnets[i];
+            if m.magnet_valid[i] {
+                let e = m.gap_m[i] - sample.setpoint_gap_m[i];
+                if tick > 0 {
+                    ms.samples += 1;
+                    ms.sum_sq_error_m2 += e * e;
+                    ms.max_abs_error_m = ms.max_abs_error_m.max(e.abs());
+                }
+                ms.peak_flux_density_t = ms.peak_flux_density_t.max(m.flux_density_t[i].abs());
+            }
+            ms.peak_current_a = ms.peak_current_a.max(m.current_a[i].abs());
+        }
+
+        // 10. Publish.
+        let compute_ns = t2 - t1;
+        sample.tick = tick;
+        sample.time_s = tick as f64 * dt;
+        sample.stage = stage_in_force;
+        sample.stage_time_s = (tick - seq.stage_start.min(tick)) as f64 * dt;
+        sample.ai_v = scan.ai_v;
+        sample.di = scan.di;
+        sample.ao_v = out.ao_v;
+        sample.do_bits = out.do_bits;
+        sample.gap_m = m.gap_m;
+        sample.lateral_m = m.lateral_m;
+        sample.flux_density_t = m.flux_density_t;
+        sample.accel_m_s2 = m.accel_m_s2;
+        sample.current_a = m.current_a;
+        sample.magnet_valid = m.magnet_valid;
+        sample.lateral_valid = m.lateral_valid;
+        sample.modes = setup.estimator.modes;
+        sample.mode_rates = setup.estimator.rates;
+        sample.setpoint_gap_m = seq.sp.gap_m;
+        sample.setpoint_lateral_m = seq.sp.lateral_m;
+        sample.setpoint_yaw_rad = seq.sp.yaw_rad;
+        sample.current_command_a = cmd;
+        sample.amplifier_enable = enable;
+        sample.heartbeat = heartbeat;
+        sample.reaction = interlocks.current();
+        sample.first_fault = interlocks.first_fault;
+        sample.active_faults = interlocks.active;
+        sample.wake_latency_ns = wake_latency_ns;
+        sample.read_ns = t1 - t0;
+        sample.compute_ns = compute_ns;
+        sample.write_ns = t3 - t2;
+        sample.overruns = overruns;
+        sample.dropped_samples = dropped_samples;
+        sample.dropped_events = events.dropped;
+        let finished = seq.stage == StageKind::Done || tick + 1 >= setup.max_ticks;
+        if finished {
+            let succeeded = seq.failure.is_none() && interlocks.reaction < Reaction::Land;
+            events.push(tick, EventKind::Finished { succeeded });
+        }
+        let mut s = sample;
+        loop {
+            match sample_ring.push(s) {
+                Ok(()) => break,
+                Err(rtrb::PushError::Full(back)) => {
+                    if lockstep && !sample_ring.is_abandoned() {
+                        logger_waits += 1;
+                        std::thread::yield_now();
+                        s = back;
+                    } else {
+                        dropped_samples += 1;
+                        break;
+                    }
+                }
+            }
+        }
+        let t4 = mono_ns();
+        report_compute.record(t4 - t1 - (t3 - t2));
+        report_tick.record(t4 - t0);
+        report_read.record(t1 - t0);
+        report_write.record(t3 - t2);
+        report_latency.record(wake_latency_ns);
+        // Overrun: this tick ended after the next one's deadline.
+        if !lockstep {
+            overrun_last = t4 > deadline + period_ns;
+            if overrun_last {
+                overruns += 1;
+                consecutive_overruns += 1;
+            } else {
+                consecutive_overruns = 0;
+            }
+        }
+        if finished {
+            break;
+        }
+        tick += 1;
+    }
+
+    let succeeded = seq.failure.is_none() && interlocks.reaction < Reaction::Land;
+    LoopReport {
+        ticks: tick + 1,
+        succeeded,
+        failure: seq.failure,
+        interlocks,
+        aborted: abort,
+        stages,
+        compute: report_compute,
+        tick: report_tick,
+        latency: report_latency,
+        read: report_read,
+        write: report_write,
+        overruns,
+        dropped_samples,
+        dropped_events: events.dropped,
+        logger_waits: logger_waits + events.waits,
+        final_gap_m: m.gap_m,
+        final_current_a: m.current_a,
+        hold_started_s: seq.hold_started_tick.map(|t| t as f64 * dt),
+        realtime_warnings,
+        wall_s: wall_start.elapsed().as_secs_f64(),
+    }
+}
+
+/// Test inputs that are simulated disturbances, as the plant takes them,
+/// scheduled from the hold's planned start.
+pub fn plant_disturbances(
+    input: Option<&TestInput>,
+    hold_start_s: f64,
+) -> maglev_sim::Disturbances {
+    use maglev_calibration::params::{GustShape, WindGust};
+    use maglev_sim::disturbance::{GapVariation, LateralRelease, PayloadStep};
+    let mut d = maglev_sim::Disturbances::default();
+    match input.copied() {
+        Some(TestInput::WindGust {
+            amplitude_n,
+            start_s,
+            duration_s,
+            rise_s,
+        }) => {
+            d.wind_gust = Some(WindGust {
+                amplitude_n,
+                start_s: hold_start_s + start_s,
+                end_s: hold_start_s + start_s + duration_s,
+                shape: GustShape::OneMinusCosine,
+                rise_s,
+            })
+        }
+        Some(TestInput::GapVariation {
+            amplitude_m,
+            freq_hz,
+            start_s,
+            duration_s,
+        }) => {
+            d.gap_variation = Some(GapVariation {
+                amplitude_m,
+                freq_hz,
+                start_s: hold_start_s + start_s,
+                duration_s,
+            })
+        }
+        Some(TestInput::PayloadStep { mass_kg, start_s }) => {
+            d.payload_step = Some(PayloadStep {
+                time_s: hold_start_s + start_s,
+                mass_kg,
+            })
+        }
+        Some(TestInput::LateralRelease {
+            offset_m,
+            release_s,
+        }) => {
+            d.lateral_release = Some(LateralRelease {
+                offset_m,
+                release_s: hold_start_s + release_s,
+            })
+        }
+        _ => {}
+    }
+    d
+}

@@ -1,0 +1,658 @@
+//! One run from the command line's point of view: load and validate every
+//! file, build the backend and the controller, start the logger and the
+//! loop's thread, relay signals as an abort, and summarize.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use maglev_calibration::{sha256_hex, BogieParams, FileError};
+use maglev_controllers::{build_controller, Geometry};
+use maglev_drivers::{ChannelMap, CurrentCommand, SensorModels};
+use maglev_sim::{
+    BenchInputs, BogieModel, Drive, InitialState, Pacing, Plant, PlantConfig, SensorChain,
+    SensorSet, SimDaq, StaggerLayout,
+};
+use serde_json::{json, Value};
+
+use crate::config::{default_config_path, Config};
+use crate::interlock::Fault;
+use crate::logger::{self, LoggerReport, LoggerSetup, RecordedFile};
+use crate::procedure::{self, Procedure, StageKind};
+use crate::rt::{self, Command, Estimator, LoopIo, LoopReport, LoopSetup, Plan, Timing};
+use crate::sample::MAGNETS;
+
+/// Which DAQ the run drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Backend {
+    /// The simulated bogie (maglev-sim), in lockstep unless paced.
+    Sim,
+    /// The lab's comedi boards.
+    Comedi,
+}
+
+/// Why a run could not start or did not finish its bookkeeping.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error("{0}")]
+    File(#[from] FileError),
+    #[error("{0}")]
+    Backend(String),
+    #[error("{0}")]
+    Log(String),
+    #[error("{0}")]
+    Thread(String),
+}
+
+/// The sentence `--backend comedi` answers with.
+pub const COMEDI_UNAVAILABLE: &str =
+    "the comedi backend is not available in this build of maglevd: \
+     it arrives with the libcomedi backend of maglev-drivers (a later issue); use --backend sim";
+
+/// What `maglevd run` is asked to do.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// A procedure name (`six-decentralized`) or a path to a procedure file.
+    pub procedure: String,
+    pub backend: Backend,
+    pub config: Option<PathBuf>,
+    pub log_dir: Option<PathBuf>,
+    /// Hold the simulated bogie to wall-clock time.
+    pub paced: bool,
+    /// The sensor noise seed of the simulated bogie.
+    pub seed: u64,
+    /// Abort this many seconds after the loop starts (a drill of the landing path).
+    pub abort_after_s: Option<f64>,
+    /// The simulated bench's e-stop and amplifier fault lines.
+    pub bench: BenchInputs,
+}
+
+impl RunOptions {
+    pub fn new(procedure: &str) -> Self {
+        Self {
+            procedure: procedure.to_string(),
+            backend: Backend::Sim,
+            config: None,
+            log_dir: None,
+            paced: false,
+            seed: 1,
+            abort_after_s: None,
+            bench: BenchInputs::default(),
+        }
+    }
+}
+
+/// Every file a run uses, loaded and validated.
+pub struct Prepared {
+    pub config: Config,
+    pub config_file: RecordedFile,
+    pub params: BogieParams,
+    pub channel_map: ChannelMap,
+    pub procedure: Procedure,
+    pub files: Vec<RecordedFile>,
+}
+
+fn record(role: &str, path: &Path) -> Result<RecordedFile, FileError> {
+    let bytes = std::fs::read(path)
+        .map_err(|e| FileError::whole_file(path, format!("cannot read the file: {e}")))?;
+    Ok(RecordedFile {
+        role: role.into(),
+        path: path.to_path_buf(),
+        sha256_hex: sha256_hex(&bytes),
+        bytes,
+    })
+}
+
+/// Loads and validates the config, parameter, channel map, procedure and
+/// gain files; refuses the comedi backend.
+pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
+    if opts.backend == Backend::Comedi {
+        return Err(DaemonError::Backend(COMEDI_UNAVAILABLE.into()));
+    }
+    let (config, config_file) = match &opts.config {
+        Some(path) => {
+            let (c, _) = Config::load(path)?;
+            (c, record("config", path)?)
+        }
+        None => {
+            let path = default_config_path();
+            if path.is_file() {
+                let (c, _) = Config::load(&path)?;
+                (c, record("config", &path)?)
+            } else {
+                let c = Config::default();
+                let text = toml::to_string(&c).unwrap_or_default();
+                let f = RecordedFile {
+                    role: "config".into(),
+                    path: PathBuf::from("(built-in defaults)"),
+                    sha256_hex: sha256_hex(text.as_bytes()),
+                    bytes: text.into_bytes(),
+                };
+                (c, f)
+            }
+        }
+    };
+    let loaded = BogieParams::load(&config.params)?;
+    let mut params = loaded.value;
+    if params.sensors.sample_rate_hz != config.rt_loop.rate_hz {
+        params.sensors.sample_rate_hz = config.rt_loop.rate_hz;
+        params.validate(&config.params).map_err(|mut e| {
+            e.problem = format!(
+                "{} (with the config's loop.rate_hz = {} as the sample rate)",
+                e.problem, config.rt_loop.rate_hz
+            );
+            e
+        })?;
+    }
+    let map = ChannelMap::load(&config.channel_map)?;
+    let path = procedure::resolve(&opts.procedure, &config.procedures_dir);
+    if !path.is_file() {
+        return Err(FileError::whole_file(
+            &path,
+            format!(
+                "no such procedure file (`maglevd procedures` lists those in {})",
+                config.procedures_dir.display()
+            ),
+        )
+        .into());
+    }
+    let procedure = Procedure::load(&path, &params, opts.backend == Backend::Sim)?;
+    // The controller is built once here to validate it; the run builds its own.
+    build_controller(&params, &procedure.gains.value, &procedure.gains.path)?;
+    let files = vec![
+        record("params", &config.params)?,
+        record("channel_map", &config.channel_map)?,
+        record("procedure", &procedure.file.path)?,
+        record("gains", &procedure.gains.path)?,
+    ];
+    Ok(Prepared {
+        config,
+        config_file,
+        params,
+        channel_map: map.value,
+        procedure,
+        files,
+    })
+}
+
+/// Per stage and magnet, as the summary reports them.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct StageSummary {
+    pub stage: String,
+    pub duration_s: f64,
+    /// One entry per active magnet: (id, rms error m, max error m, peak current A, peak B T).
+    pub magnets: Vec<MagnetSummary>,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct MagnetSummary {
+    pub magnet: usize,
+    pub gap_error_rms_m: f64,
+    pub gap_error_max_m: f64,
+    pub peak_current_a: f64,
+    pub peak_flux_density_t: f64,
+}
+
+/// The outcome of a run.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    pub procedure: String,
+    pub succeeded: bool,
+    pub aborted: bool,
+    /// Every active magnet back on its skids at the end.
+    pub landed: bool,
+    pub loop_report: LoopReport,
+    pub logger: LoggerReport,
+    pub log_path: PathBuf,
+    pub active: [bool; MAGNETS],
+    pub stages: Vec<StageSummary>,
+    /// How much later (s) the hold began than the simulated disturbance schedule assumed.
+    pub hold_late_s: Option<f64>,
+    pub period_s: f64,
+}
+
+impl RunReport {
+    pub fn first_fault(&self) -> Fault {
+        self.loop_report.interlocks.first_fault
+    }
+
+    /// The text summary printed at the end of a run.
+    pub fn summary_text(&self) -> String {
+        let l = &self.loop_report;
+        let mut s = String::new();
+        let outcome = if self.succeeded {
+            "succeeded".to_string()
+        } else if self.aborted {
+            format!(
+                "aborted, {}",
+                if self.landed { "landed" } else { "NOT landed" }
+            )
+        } else {
+            format!(
+                "FAILED, {}",
+                if self.landed { "landed" } else { "NOT landed" }
+            )
+        };
+        let _ = writeln!(
+            s,
+            "maglevd run {}: {outcome} after {:.3} s ({} ticks, {:.2} s wall)",
+            self.procedure,
+            l.ticks as f64 * self.period_s,
+            l.ticks,
+            l.wall_s
+        );
+        if let Some(f) = &l.failure {
+            let _ = writeln!(
+                s,
+                "  failure: stage {} {} (condition {}, magnet {}, value {:.6}, limit {:.6}) at {:.4} s",
+                f.stage.name(),
+                f.reason.name(),
+                f.condition.name(),
+                f.magnet,
+                f.value,
+                f.limit,
+                f.tick as f64 * self.period_s
+            );
+        }
+        if l.interlocks.first_fault != Fault::None {
+            let _ = writeln!(
+                s,
+                "  first fault: {} (reaction {}) at {:.4} s",
+                l.interlocks.first_fault.name(),
+                l.interlocks.reaction.name(),
+                l.interlocks.first_fault_tick as f64 * self.period_s
+            );
+        }
+        let _ = writeln!(
+            s,
+            "  {:<9} {:>7} {:>6} {:>12} {:>12} {:>10} {:>8}",
+            "stage", "time s", "magnet", "gap rms mm", "gap max mm", "peak I A", "peak B T"
+        );
+        for st in &self.stages {
+            for (k, m) in st.magnets.iter().enumerate() {
+                let (name, dur) = if k == 0 {
+                    (st.stage.as_str(), format!("{:.3}", st.duration_s))
+                } else {
+                    ("", String::new())
+                };
+                let _ = writeln!(
+                    s,
+                    "  {:<9} {:>7} {:>6} {:>12.4} {:>12.4} {:>10.2} {:>8.3}",
+                    name,
+                    dur,
+                    m.magnet,
+                    m.gap_error_rms_m * 1e3,
+                    m.gap_error_max_m * 1e3,
+                    m.peak_current_a,
+                    m.peak_flux_density_t
+                );
+            }
+        }
+        let us = |ns: u64| ns as f64 * 1e-3;
+        let _ = writeln!(
+            s,
+            "  tick compute: p50 {:.2} us, p99 {:.2} us, p99.9 {:.2} us, max {:.2} us; read p99 {:.2} us, write p99 {:.2} us",
+            us(l.compute.quantile(0.5)),
+            us(l.compute.quantile(0.99)),
+            us(l.compute.quantile(0.999)),
+            us(l.compute.max()),
+            us(l.read.quantile(0.99)),
+            us(l.write.quantile(0.99)),
+        );
+        let _ = writeln!(
+            s,
+            "  wake-up latency: p50 {:.2} us, p99 {:.2} us, max {:.2} us; overruns {}; dropped samples {}, dropped events {}",
+            us(l.latency.quantile(0.5)),
+            us(l.latency.quantile(0.99)),
+            us(l.latency.max()),
+            l.overruns,
+            l.dropped_samples,
+            l.dropped_events
+        );
+        if let Some(late) = self.hold_late_s {
+            if late.abs() > 1e-9 {
+                let _ = writeln!(
+                    s,
+                    "  note: the hold began {late:.4} s after the simulated disturbance's schedule assumed"
+                );
+            }
+        }
+        let _ = writeln!(
+            s,
+            "  log: {} ({:.1} MB, {} samples, {} events)",
+            self.log_path.display(),
+            self.logger.bytes as f64 / 1e6,
+            self.logger.samples,
+            self.logger.events
+        );
+        s
+    }
+
+    pub fn summary_json(&self) -> Value {
+        let l = &self.loop_report;
+        json!({
+            "procedure": self.procedure,
+            "succeeded": self.succeeded,
+            "aborted": self.aborted,
+            "landed": self.landed,
+            "ticks": l.ticks,
+            "failure": l.failure.map(|f| json!({
+                "stage": f.stage.name(), "reason": f.reason.name(),
+                "condition": f.condition.name(), "magnet": f.magnet,
+                "value": f.value, "limit": f.limit, "tick": f.tick})),
+            "first_fault": l.interlocks.first_fault.name(),
+            "reaction": l.interlocks.reaction.name(),
+            "stages": self.stages,
+            "compute_ns": {"p50": l.compute.quantile(0.5), "p99": l.compute.quantile(0.99),
+                           "p999": l.compute.quantile(0.999), "max": l.compute.max()},
+            "latency_ns": {"p50": l.latency.quantile(0.5), "p99": l.latency.quantile(0.99),
+                           "max": l.latency.max()},
+            "overruns": l.overruns,
+            "dropped_samples": l.dropped_samples,
+            "dropped_events": l.dropped_events,
+            "log": self.log_path.display().to_string(),
+        })
+    }
+}
+
+fn stage_summaries(l: &LoopReport, active: &[bool; MAGNETS], period_s: f64) -> Vec<StageSummary> {
+    StageKind::STAGES
+        .iter()
+        .zip(l.stages.iter())
+        .filter(|(_, st)| st.entered)
+        .map(|(kind, st)| StageSummary {
+            stage: kind.name().into(),
+            duration_s: st.ticks as f64 * period_s,
+            magnets: (0..MAGNETS)
+                .filter(|&i| active[i])
+                .map(|i| {
+                    let m = &st.magnets[i];
+                    MagnetSummary {
+                        magnet: i + 1,
+                        gap_error_rms_m: m.rms_error_m(),
+                        gap_error_max_m: m.max_abs_error_m,
+                        peak_current_a: m.peak_current_a,
+                        peak_flux_density_t: m.peak_flux_density_t,
+                    }
+                })
+                .collect(),
+        })
+        .collect()
+}
+
+/// Runs one procedure to its end. `stop`: a flag (set by SIGINT/SIGTERM)
+/// that aborts the run into a controlled landing.
+pub fn run(opts: &RunOptions, stop: Option<Arc<AtomicBool>>) -> Result<RunReport, DaemonError> {
+    let prepared = prepare(opts)?;
+    execute(opts, prepared, stop)
+}
+
+/// The simulated bogie and the loop's setup for a prepared procedure (the
+/// benchmarks drive [`rt::run_loop`] with them directly).
+pub fn build(opts: &RunOptions, p: &Prepared) -> Result<(SimDaq, LoopSetup), DaemonError> {
+    let params = &p.params;
+    let gains = &p.procedure.gains.value;
+    let period_ns = (1e9 / p.config.rt_loop.rate_hz).round() as u64;
+    let period_s = period_ns as f64 * 1e-9;
+    let plan = Plan::new(&p.procedure.file.value, params);
+    let controller = build_controller(params, gains, &p.procedure.gains.path)?;
+    let active = controller.active();
+    let geometry = Geometry::new(params, &gains.magnets, gains.stagger)
+        .map_err(|e| FileError::new(&p.procedure.gains.path, "magnets", "", e))?;
+    let estimator = Estimator::new(&geometry, period_s, 50.0).map_err(DaemonError::Backend)?;
+
+    // The simulated bogie, with the hold's disturbance on the planned schedule.
+    let hold_start_s = plan.planned_hold_start_s();
+    let disturbances = rt::plant_disturbances(plan.file.hold.test_input.as_ref(), hold_start_s);
+    let stagger = if gains.stagger {
+        StaggerLayout::Staggered
+    } else {
+        StaggerLayout::Centred
+    };
+    let model = BogieModel::new(params, stagger)
+        .map_err(|e| DaemonError::Backend(format!("the simulated bogie cannot be built: {e}")))?;
+    let plant = Plant::new(
+        model,
+        PlantConfig {
+            drive: Drive::Amplifier,
+            substeps: 1,
+            period_s,
+            initial: InitialState::Resting,
+            disturbances,
+        },
+    );
+    let sensors = SensorChain::new(params, SensorSet::nominal(params), opts.seed);
+    // The loop, not the backend, keeps time: the simulated DAQ runs in lockstep
+    // and the loop sleeps to its deadlines when paced.
+    let mut daq = SimDaq::new(
+        plant,
+        sensors,
+        &p.channel_map,
+        CurrentCommand::from_params(params),
+        Pacing::Lockstep,
+    );
+    daq.set_bench_inputs(opts.bench);
+    let f = &plan.file;
+    let budget_s = f.preflight.timeout_s
+        + f.arm.timeout_s
+        + f.lift.timeout_s
+        + f.hold.duration_s
+        + f.land.timeout_s
+        + f.disarm.timeout_s
+        + 1.0;
+    let setup = LoopSetup {
+        plan,
+        models: SensorModels::nominal(params),
+        index: p.channel_map.index,
+        controller,
+        active,
+        estimator,
+        timing: if opts.paced {
+            Timing::Paced
+        } else {
+            Timing::Lockstep
+        },
+        period_ns,
+        max_consecutive_overruns: p.config.rt_loop.max_consecutive_overruns,
+        abort_at_tick: opts
+            .abort_after_s
+            .map(|s| (s / period_s).round().max(0.0) as u64),
+        max_ticks: (budget_s / period_s).ceil() as u64,
+        realtime: p.config.realtime,
+    };
+    Ok((daq, setup))
+}
+
+/// Runs a prepared procedure.
+pub fn execute(
+    opts: &RunOptions,
+    p: Prepared,
+    stop: Option<Arc<AtomicBool>>,
+) -> Result<RunReport, DaemonError> {
+    let params = &p.params;
+    let (mut daq, setup) = build(opts, &p)?;
+    let period_ns = setup.period_ns;
+    let period_s = period_ns as f64 * 1e-9;
+    let hold_start_s = setup.plan.planned_hold_start_s();
+    let active = setup.active;
+    let f = setup.plan.file;
+
+    // The log.
+    let start_epoch_ns = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    let log_dir = opts
+        .log_dir
+        .clone()
+        .unwrap_or_else(|| p.config.log.dir.clone());
+    std::fs::create_dir_all(&log_dir).map_err(|e| {
+        DaemonError::Log(format!(
+            "cannot create the log folder {}: {e}",
+            log_dir.display()
+        ))
+    })?;
+    let log_path = log_dir.join(format!(
+        "{}_{}.mcap",
+        logger::utc_stamp(start_epoch_ns),
+        p.procedure.name
+    ));
+    let mut run_metadata = BTreeMap::new();
+    run_metadata.insert("procedure".into(), p.procedure.name.clone());
+    run_metadata.insert(
+        "description".into(),
+        p.procedure.file.value.description.clone(),
+    );
+    run_metadata.insert("backend".into(), "sim".into());
+    run_metadata.insert("seed".into(), opts.seed.to_string());
+    run_metadata.insert(
+        "timing".into(),
+        if opts.paced { "paced" } else { "lockstep" }.into(),
+    );
+    run_metadata.insert("rate_hz".into(), p.config.rt_loop.rate_hz.to_string());
+    run_metadata.insert("start_utc".into(), logger::utc_iso(start_epoch_ns));
+    run_metadata.insert("maglevd_version".into(), env!("CARGO_PKG_VERSION").into());
+    run_metadata.insert("planned_hold_start_s".into(), format!("{hold_start_s}"));
+    if let Some(a) = opts.abort_after_s {
+        run_metadata.insert("abort_after_s".into(), a.to_string());
+    }
+    let mut files = vec![p.config_file.clone()];
+    files.extend(p.files.iter().cloned());
+
+    let (sample_tx, sample_rx) = rtrb::RingBuffer::new(p.config.rt_loop.sample_ring);
+    let (event_tx, event_rx) = rtrb::RingBuffer::new(p.config.rt_loop.event_ring);
+    let (mut command_tx, command_rx) = rtrb::RingBuffer::new(p.config.rt_loop.command_ring);
+    let logger = logger::spawn(
+        LoggerSetup {
+            path: log_path.clone(),
+            files,
+            run_metadata,
+            start_epoch_ns,
+            period_ns,
+            flush_interval: Duration::from_secs_f64(p.config.log.flush_interval_s),
+            zstd_level: p.config.log.zstd_level,
+            chunk_size_bytes: p.config.log.chunk_size_bytes,
+        },
+        sample_rx,
+        event_rx,
+    )
+    .map_err(DaemonError::Log)?;
+    tracing::info!(
+        procedure = %p.procedure.name,
+        log = %log_path.display(),
+        timing = if opts.paced { "paced" } else { "lockstep" },
+        seed = opts.seed,
+        "run starting"
+    );
+    let io = LoopIo {
+        samples: sample_tx,
+        events: event_tx,
+        commands: command_rx,
+    };
+    let rt_thread = std::thread::Builder::new()
+        .name("maglevd-rt".into())
+        .spawn(move || rt::run_loop(&mut daq, setup, io))
+        .map_err(|e| DaemonError::Thread(format!("cannot start the loop's thread: {e}")))?;
+
+    let mut abort_sent = false;
+    while !rt_thread.is_finished() {
+        if let Some(flag) = &stop {
+            if flag.load(Ordering::Relaxed) && !abort_sent {
+                tracing::warn!("signal received: aborting the procedure, landing");
+                abort_sent = command_tx.push(Command::Abort).is_ok();
+            }
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let loop_report = match rt_thread.join() {
+        Ok(r) => r,
+        Err(_) => {
+            let _ = logger.finish(None);
+            return Err(DaemonError::Thread(
+                "the real-time loop panicked; the amplifiers were commanded off and the log finalized"
+                    .into(),
+            ));
+        }
+    };
+
+    let landed = (0..MAGNETS)
+        .filter(|&i| active[i])
+        .all(|i| loop_report.final_gap_m[i] >= params.gap.resting_m - f.land.landed_tolerance_m);
+    let stages = stage_summaries(&loop_report, &active, period_s);
+    let mut report = RunReport {
+        procedure: p.procedure.name.clone(),
+        succeeded: loop_report.succeeded && landed,
+        aborted: loop_report.aborted,
+        landed,
+        hold_late_s: loop_report.hold_started_s.map(|s| s - hold_start_s),
+        loop_report,
+        logger: LoggerReport::default(),
+        log_path: log_path.clone(),
+        active,
+        stages,
+        period_s,
+    };
+    let summary = report.summary_json();
+    report.logger = logger.finish(Some(summary)).map_err(DaemonError::Log)?;
+    tracing::info!(
+        succeeded = report.succeeded,
+        log = %log_path.display(),
+        "run finished"
+    );
+    Ok(report)
+}
+
+/// `maglevd check`: the files a run would use, validated, with their checksums.
+pub fn check(opts: &RunOptions) -> Result<String, DaemonError> {
+    let p = prepare(opts)?;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "procedure {} is valid: {}",
+        p.procedure.name, p.procedure.file.value.description
+    );
+    let mut all = vec![&p.config_file];
+    all.extend(p.files.iter());
+    for f in all {
+        let _ = writeln!(
+            s,
+            "  {:<12} {}  sha256:{}",
+            f.role,
+            f.path.display(),
+            f.sha256_hex
+        );
+    }
+    Ok(s)
+}
+
+/// `maglevd procedures`: one line per procedure file in the config's folder.
+pub fn procedures(config: Option<&Path>) -> Result<String, DaemonError> {
+    let config = match config {
+        Some(p) => Config::load(p)?.0,
+        None if default_config_path().is_file() => Config::load(&default_config_path())?.0,
+        None => Config::default(),
+    };
+    let dir = &config.procedures_dir;
+    let files = procedure::list(dir).map_err(|e| {
+        DaemonError::File(FileError::whole_file(
+            dir,
+            format!("cannot list the procedures folder: {e}"),
+        ))
+    })?;
+    let mut s = String::new();
+    for f in files {
+        let name = f
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let line = match maglev_calibration::read_toml::<procedure::ProcedureFile>(&f) {
+            Ok(l) => l.value.description,
+            Err(e) => format!("(invalid: {e})"),
+        };
+        let _ = writeln!(s, "{name:<37} {line}");
+    }
+    Ok(s)
+}
