@@ -257,6 +257,33 @@ pub struct ChannelMap {
     pub analog_inputs: Vec<AnalogInput>,
     pub analog_outputs: Vec<AnalogOutput>,
     pub index: SignalIndex,
+    /// The digital signals the file does not map (only a [`MapMode::Bench`]
+    /// map may leave any out). Their [`Line`]s in `index` sit on bits no
+    /// mapped line uses, never driven by a backend, and read as not asserted.
+    pub unmapped_lines: Vec<&'static str>,
+}
+
+/// What a channel map is loaded for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MapMode {
+    /// A real bogie: every signal, digital lines included, must be mapped.
+    Bogie,
+    /// A bench or test rig without the bogie's safety wiring (e.g. the
+    /// comedi_test virtual board, which has no digital subdevice): the four
+    /// digital lines may be left out. Such a map is never armed on a bogie
+    /// ([`ChannelMap::require_safety_lines`]).
+    Bench,
+}
+
+/// A map that lacks the lines a real bogie must have to be armed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "the channel map lacks the bogie's {} line(s): a real bogie is never armed without its \
+     e-stop, amplifier fault, amplifier enable and heartbeat lines (a map without them runs only in bench mode).",
+    .lines.join(", ")
+)]
+pub struct MissingSafetyLines {
+    pub lines: Vec<&'static str>,
 }
 
 /// The channel map of the lab's two ni_pcimio boards, shipped in calibration/.
@@ -281,8 +308,46 @@ impl ChannelMap {
         Self::resolve(parse_toml(text, origin)?, origin)
     }
 
-    /// Validates the file and resolves every signal to its index.
+    /// Reads a map for `mode`: [`MapMode::Bench`] accepts a map without
+    /// digital lines (see [`ChannelMap::resolve_with`]).
+    pub fn load_with(path: &Path, mode: MapMode) -> Result<Loaded<Self>, FileError> {
+        let loaded: Loaded<ChannelMapFile> = read_toml(path)?;
+        let map = Self::resolve_with(loaded.value, path, mode)?;
+        Ok(Loaded {
+            value: map,
+            path: loaded.path,
+            sha256_hex: loaded.sha256_hex,
+        })
+    }
+
+    /// Validates the file and resolves every signal to its index; every
+    /// signal, digital lines included, must be mapped ([`MapMode::Bogie`]).
     pub fn resolve(file: ChannelMapFile, origin: &Path) -> Result<Self, FileError> {
+        Self::resolve_with(file, origin, MapMode::Bogie)
+    }
+
+    /// Refuses a map that lacks any of the bogie's e-stop, amplifier fault,
+    /// amplifier enable or heartbeat lines. The daemon calls this before it
+    /// arms a real bogie; the comedi backend calls it when opened for one.
+    pub fn require_safety_lines(&self) -> Result<(), MissingSafetyLines> {
+        if self.unmapped_lines.is_empty() {
+            Ok(())
+        } else {
+            Err(MissingSafetyLines {
+                lines: self.unmapped_lines.clone(),
+            })
+        }
+    }
+
+    /// As [`ChannelMap::resolve`], but in [`MapMode::Bench`] the digital
+    /// lines may be missing: each missing one gets a [`Line`] on a bit no
+    /// mapped line uses (counting down from bit 31), active high, so it reads
+    /// as not asserted, and is listed in `unmapped_lines`.
+    pub fn resolve_with(
+        file: ChannelMapFile,
+        origin: &Path,
+        mode: MapMode,
+    ) -> Result<Self, FileError> {
         let mut c = Checker::new(origin);
         let mut devices: BTreeSet<&str> = BTreeSet::new();
         for (i, d) in file.devices.iter().enumerate() {
@@ -388,10 +453,34 @@ impl ChannelMap {
                 .collect();
             one_index(origin, "analog_outputs", &signal.to_string(), &hits)
         };
+        // (list, signal) of every digital signal a bench map leaves out.
+        let unmapped = std::cell::RefCell::new(Vec::<(&'static str, &'static str)>::new());
+        let virtual_line =
+            |list: &'static str, name: &'static str, used: usize| -> Result<Line, FileError> {
+                let mut u = unmapped.borrow_mut();
+                let n_virtual = u.iter().filter(|(l, _)| *l == list).count();
+                let bit = MAX_DIO_LINES - 1 - n_virtual;
+                if bit < used {
+                    return Err(FileError::new(
+                        origin,
+                        list,
+                        name,
+                        "this signal is missing and no free bit is left for it",
+                    ));
+                }
+                u.push((list, name));
+                Ok(Line {
+                    bit: bit as u32,
+                    active_high: true,
+                })
+            };
         let find_di = |signal: DigitalInput| -> Result<Line, FileError> {
             let hits: Vec<usize> = (0..file.digital_inputs.len())
                 .filter(|&k| file.digital_inputs[k].signal == signal)
                 .collect();
+            if hits.is_empty() && mode == MapMode::Bench {
+                return virtual_line("digital_inputs", signal.name(), file.digital_inputs.len());
+            }
             let k = one_index(origin, "digital_inputs", signal.name(), &hits)?;
             Ok(Line {
                 bit: k as u32,
@@ -402,6 +491,9 @@ impl ChannelMap {
             let hits: Vec<usize> = (0..file.digital_outputs.len())
                 .filter(|&k| file.digital_outputs[k].signal == signal)
                 .collect();
+            if hits.is_empty() && mode == MapMode::Bench {
+                return virtual_line("digital_outputs", signal.name(), file.digital_outputs.len());
+            }
             let k = one_index(origin, "digital_outputs", signal.name(), &hits)?;
             Ok(Line {
                 bit: k as u32,
@@ -434,11 +526,13 @@ impl ChannelMap {
             amplifier_enable: find_do(DigitalOutput::AmplifierEnable)?,
             heartbeat: find_do(DigitalOutput::Heartbeat)?,
         };
+        let unmapped_lines = unmapped.into_inner().into_iter().map(|(_, n)| n).collect();
         Ok(Self {
             file,
             analog_inputs,
             analog_outputs,
             index,
+            unmapped_lines,
         })
     }
 
