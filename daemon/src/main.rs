@@ -51,6 +51,16 @@ enum Cmd {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Lists the lab's boards, subdevices, ranges and mapped channels with
+    /// their present readings, and times a full tick's I/O (p50, p99, max);
+    /// exits 0 only when every check passes and the I/O fits the control period.
+    HwCheck {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Ticks of I/O to time.
+        #[arg(long, default_value_t = 10_000)]
+        ticks: usize,
+    },
     /// Lists the procedures, one line each.
     Procedures {
         #[arg(long)]
@@ -117,6 +127,22 @@ fn main() -> ExitCode {
                 Ok(text) => {
                     print!("{text}");
                     ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("maglevd: {e}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Cmd::HwCheck { config, ticks } => {
+            match maglevd::run::hw_check_report(config.as_deref(), ticks) {
+                Ok((text, passed)) => {
+                    print!("{text}");
+                    if passed {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::from(1)
+                    }
                 }
                 Err(e) => {
                     eprintln!("maglevd: {e}");

@@ -11,7 +11,9 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use maglev_calibration::{sha256_hex, BogieParams, FileError};
 use maglev_controllers::{build_controller, Geometry};
-use maglev_drivers::{ChannelMap, CurrentCommand, SensorModels};
+use maglev_drivers::channel_map::MapMode;
+use maglev_drivers::comedi::{hw_check, ComediDaq, HwCheckOptions, OpenOptions};
+use maglev_drivers::{ChannelMap, CurrentCommand, Daq, SensorModels};
 use maglev_sim::{
     BenchInputs, BogieModel, Drive, InitialState, Pacing, Plant, PlantConfig, SensorChain,
     SensorSet, SimDaq, StaggerLayout,
@@ -46,11 +48,6 @@ pub enum DaemonError {
     #[error("{0}")]
     Thread(String),
 }
-
-/// The sentence `--backend comedi` answers with.
-pub const COMEDI_UNAVAILABLE: &str =
-    "the comedi backend is not available in this build of maglevd: \
-     it arrives with the libcomedi backend of maglev-drivers (a later issue); use --backend sim";
 
 /// What `maglevd run` is asked to do.
 #[derive(Debug, Clone)]
@@ -106,13 +103,10 @@ fn record(role: &str, path: &Path) -> Result<RecordedFile, FileError> {
     })
 }
 
-/// Loads and validates the config, parameter, channel map, procedure and
-/// gain files; refuses the comedi backend.
-pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
-    if opts.backend == Backend::Comedi {
-        return Err(DaemonError::Backend(COMEDI_UNAVAILABLE.into()));
-    }
-    let (config, config_file) = match &opts.config {
+/// The daemon's config file (the one named, or the default, or built-in
+/// defaults) with its recording for the log.
+fn load_config(path: Option<&Path>) -> Result<(Config, RecordedFile), DaemonError> {
+    Ok(match path {
         Some(path) => {
             let (c, _) = Config::load(path)?;
             (c, record("config", path)?)
@@ -134,7 +128,14 @@ pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
                 (c, f)
             }
         }
-    };
+    })
+}
+
+/// Loads and validates the config, parameter, channel map, procedure and
+/// gain files. For the comedi backend the channel map must carry the
+/// bogie's safety lines (e-stop, amplifier fault, enable, heartbeat).
+pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
+    let (config, config_file) = load_config(opts.config.as_deref())?;
     let loaded = BogieParams::load(&config.params)?;
     let mut params = loaded.value;
     if params.sensors.sample_rate_hz != config.rt_loop.rate_hz {
@@ -148,6 +149,11 @@ pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
         })?;
     }
     let map = ChannelMap::load(&config.channel_map)?;
+    if opts.backend == Backend::Comedi {
+        map.value
+            .require_safety_lines()
+            .map_err(|e| DaemonError::Backend(format!("{}: {e}", config.channel_map.display())))?;
+    }
     let path = procedure::resolve(&opts.procedure, &config.procedures_dir);
     if !path.is_file() {
         return Err(FileError::whole_file(
@@ -393,18 +399,52 @@ pub fn run(opts: &RunOptions, stop: Option<Arc<AtomicBool>>) -> Result<RunReport
 /// The simulated bogie and the loop's setup for a prepared procedure (the
 /// benchmarks drive [`rt::run_loop`] with them directly).
 pub fn build(opts: &RunOptions, p: &Prepared) -> Result<(SimDaq, LoopSetup), DaemonError> {
+    Ok((sim_daq(opts, p)?, loop_setup(opts, p)?))
+}
+
+/// The lab's boards: checked first (boards, ranges, the tick's I/O round trip
+/// against the control period, as `maglevd hw-check` does), then opened.
+fn comedi_daq(p: &Prepared) -> Result<ComediDaq, DaemonError> {
+    let period_s = 1.0 / p.config.rt_loop.rate_hz;
+    let check = HwCheckOptions {
+        mode: MapMode::Bogie,
+        ticks: 1000,
+        period_s,
+        ..HwCheckOptions::default()
+    };
+    let report =
+        hw_check(&p.channel_map, check).map_err(|e| DaemonError::Backend(e.to_string()))?;
+    report
+        .preflight()
+        .map_err(|e| DaemonError::Backend(format!("the boards' preflight refuses to arm: {e}")))?;
+    tracing::info!("comedi preflight passed:\n{report}");
+    ComediDaq::open(&p.channel_map, OpenOptions::default())
+        .map_err(|e| DaemonError::Backend(e.to_string()))
+}
+
+/// `maglevd hw-check`: the boards, their subdevices and ranges, the mapped
+/// channels' present readings and the tick's I/O round trip. Returns the
+/// report's text and whether it passed.
+pub fn hw_check_report(config: Option<&Path>, ticks: usize) -> Result<(String, bool), DaemonError> {
+    let (config, _) = load_config(config)?;
+    let map = ChannelMap::load(&config.channel_map)?.value;
+    let opts = HwCheckOptions {
+        mode: MapMode::Bogie,
+        ticks,
+        period_s: 1.0 / config.rt_loop.rate_hz,
+        ..HwCheckOptions::default()
+    };
+    let report = hw_check(&map, opts).map_err(|e| DaemonError::Backend(e.to_string()))?;
+    Ok((report.to_string(), report.passed()))
+}
+
+/// The simulated bogie for a prepared procedure, with the hold's disturbance
+/// on the planned schedule.
+fn sim_daq(opts: &RunOptions, p: &Prepared) -> Result<SimDaq, DaemonError> {
     let params = &p.params;
     let gains = &p.procedure.gains.value;
-    let period_ns = (1e9 / p.config.rt_loop.rate_hz).round() as u64;
-    let period_s = period_ns as f64 * 1e-9;
+    let period_s = (1e9 / p.config.rt_loop.rate_hz).round() * 1e-9;
     let plan = Plan::new(&p.procedure.file.value, params);
-    let controller = build_controller(params, gains, &p.procedure.gains.path)?;
-    let active = controller.active();
-    let geometry = Geometry::new(params, &gains.magnets, gains.stagger)
-        .map_err(|e| FileError::new(&p.procedure.gains.path, "magnets", "", e))?;
-    let estimator = Estimator::new(&geometry, period_s, 50.0).map_err(DaemonError::Backend)?;
-
-    // The simulated bogie, with the hold's disturbance on the planned schedule.
     let hold_start_s = plan.planned_hold_start_s();
     let disturbances = rt::plant_disturbances(plan.file.hold.test_input.as_ref(), hold_start_s);
     let stagger = if gains.stagger {
@@ -435,6 +475,21 @@ pub fn build(opts: &RunOptions, p: &Prepared) -> Result<(SimDaq, LoopSetup), Dae
         Pacing::Lockstep,
     );
     daq.set_bench_inputs(opts.bench);
+    Ok(daq)
+}
+
+/// The loop's setup for a prepared procedure.
+fn loop_setup(opts: &RunOptions, p: &Prepared) -> Result<LoopSetup, DaemonError> {
+    let params = &p.params;
+    let gains = &p.procedure.gains.value;
+    let period_ns = (1e9 / p.config.rt_loop.rate_hz).round() as u64;
+    let period_s = period_ns as f64 * 1e-9;
+    let plan = Plan::new(&p.procedure.file.value, params);
+    let controller = build_controller(params, gains, &p.procedure.gains.path)?;
+    let active = controller.active();
+    let geometry = Geometry::new(params, &gains.magnets, gains.stagger)
+        .map_err(|e| FileError::new(&p.procedure.gains.path, "magnets", "", e))?;
+    let estimator = Estimator::new(&geometry, period_s, 50.0).map_err(DaemonError::Backend)?;
     let f = &plan.file;
     let budget_s = f.preflight.timeout_s
         + f.arm.timeout_s
@@ -463,17 +518,36 @@ pub fn build(opts: &RunOptions, p: &Prepared) -> Result<(SimDaq, LoopSetup), Dae
         max_ticks: (budget_s / period_s).ceil() as u64,
         realtime: p.config.realtime,
     };
-    Ok((daq, setup))
+    Ok(setup)
 }
 
-/// Runs a prepared procedure.
+/// Runs a prepared procedure on the backend it names.
 pub fn execute(
     opts: &RunOptions,
     p: Prepared,
     stop: Option<Arc<AtomicBool>>,
 ) -> Result<RunReport, DaemonError> {
+    let setup = loop_setup(opts, &p)?;
+    match opts.backend {
+        Backend::Sim => {
+            let daq = sim_daq(opts, &p)?;
+            execute_on(opts, p, daq, setup, stop)
+        }
+        Backend::Comedi => {
+            let daq = comedi_daq(&p)?;
+            execute_on(opts, p, daq, setup, stop)
+        }
+    }
+}
+
+fn execute_on<D: Daq + Send + 'static>(
+    opts: &RunOptions,
+    p: Prepared,
+    mut daq: D,
+    setup: LoopSetup,
+    stop: Option<Arc<AtomicBool>>,
+) -> Result<RunReport, DaemonError> {
     let params = &p.params;
-    let (mut daq, setup) = build(opts, &p)?;
     let period_ns = setup.period_ns;
     let period_s = period_ns as f64 * 1e-9;
     let hold_start_s = setup.plan.planned_hold_start_s();
@@ -506,7 +580,14 @@ pub fn execute(
         "description".into(),
         p.procedure.file.value.description.clone(),
     );
-    run_metadata.insert("backend".into(), "sim".into());
+    run_metadata.insert(
+        "backend".into(),
+        match opts.backend {
+            Backend::Sim => "sim",
+            Backend::Comedi => "comedi",
+        }
+        .into(),
+    );
     run_metadata.insert("seed".into(), opts.seed.to_string());
     run_metadata.insert(
         "timing".into(),

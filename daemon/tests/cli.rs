@@ -53,16 +53,30 @@ fn check_prints_every_file_with_its_checksum() {
     assert_eq!(out.matches("sha256:").count(), 5);
 }
 
-#[test]
-fn the_comedi_backend_exits_non_zero_with_one_sentence_and_no_panic() {
-    let (code, out, err) = maglevd(&["run", "six-decentralized", "--backend", "comedi"]);
+/// Without the lab's boards (no libcomedi, or no /dev/comedi0 here) the comedi
+/// backend and hw-check stop before anything moves, with one sentence that
+/// names the package to install or the device node that is missing.
+fn assert_one_clear_comedi_sentence(code: i32, out: &str, err: &str) {
     assert_ne!(code, 0);
-    assert!(out.is_empty());
-    assert!(
-        err.contains("the comedi backend is not available in this build"),
-        "{err}"
-    );
     assert!(!err.contains("panicked"), "{err}");
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("maglevd: ")).collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    let names_the_fix =
+        lines[0].contains("apt-get install libcomedi0") || lines[0].contains("/dev/comedi0");
+    assert!(names_the_fix, "{err}");
+    assert!(!out.contains("succeeded"), "{out}");
+}
+
+#[test]
+fn the_comedi_backend_without_boards_exits_non_zero_with_one_sentence() {
+    let (code, out, err) = maglevd(&["run", "six-decentralized", "--backend", "comedi"]);
+    assert_one_clear_comedi_sentence(code, &out, &err);
+}
+
+#[test]
+fn hw_check_without_boards_exits_non_zero_with_one_sentence() {
+    let (code, out, err) = maglevd(&["hw-check", "--ticks", "10"]);
+    assert_one_clear_comedi_sentence(code, &out, &err);
 }
 
 #[test]
