@@ -358,30 +358,39 @@ impl ChannelMap {
                 "is the name of another device",
             );
         }
-        c.require(
-            file.analog_inputs.len() <= MAX_AI_CHANNELS,
-            "analog_inputs",
-            file.analog_inputs.len(),
-            "more analog inputs than a scan carries",
-        );
-        c.require(
-            file.analog_outputs.len() <= MAX_AO_CHANNELS,
-            "analog_outputs",
-            file.analog_outputs.len(),
-            "more analog outputs than a write carries",
-        );
-        c.require(
-            file.digital_inputs.len() <= MAX_DIO_LINES,
-            "digital_inputs",
-            file.digital_inputs.len(),
-            "more digital input lines than a scan carries",
-        );
-        c.require(
-            file.digital_outputs.len() <= MAX_DIO_LINES,
-            "digital_outputs",
-            file.digital_outputs.len(),
-            "more digital output lines than a write carries",
-        );
+        for (list, count, most, carrier) in [
+            (
+                "analog_inputs",
+                file.analog_inputs.len(),
+                MAX_AI_CHANNELS,
+                "analog inputs than a scan",
+            ),
+            (
+                "analog_outputs",
+                file.analog_outputs.len(),
+                MAX_AO_CHANNELS,
+                "analog outputs than a write",
+            ),
+            (
+                "digital_inputs",
+                file.digital_inputs.len(),
+                MAX_DIO_LINES,
+                "digital input lines than a scan",
+            ),
+            (
+                "digital_outputs",
+                file.digital_outputs.len(),
+                MAX_DIO_LINES,
+                "digital output lines than a write",
+            ),
+        ] {
+            c.require(
+                count <= most,
+                list,
+                count,
+                &format!("more {carrier} carries ({most})"),
+            );
+        }
         let mut addresses = BTreeSet::new();
         let mut analog_inputs = Vec::new();
         for (i, e) in file.analog_inputs.iter().enumerate() {
