@@ -3,9 +3,11 @@
 //! the electromagnet laws the parameters describe.
 
 pub mod error;
+pub mod fit;
 pub mod load;
 pub mod magnetics;
 pub mod params;
+pub mod sensor_cal;
 
 pub use error::{Checker, FileError};
 pub use load::{parse_toml, read_toml, sha256_hex, Loaded};
