@@ -20,7 +20,7 @@ use super::convert::Conversion;
 use super::error::ComediError;
 use super::ffi::*;
 use super::library::Comedilib;
-use crate::channel_map::{ChannelMap, MapMode};
+use crate::channel_map::{AnalogEntry, ChannelMap, MapMode};
 use crate::daq::{Daq, DaqError, InputScan, OutputFrame};
 
 /// How the backend is opened.
@@ -452,6 +452,49 @@ pub fn safe_frame(map: &ChannelMap) -> OutputFrame {
     f
 }
 
+/// One analog channel's instruction (a read for an input, a write for an
+/// output) and its raw <-> volts conversion; records the channel in `channels`.
+fn analog_channel(
+    dev: &Device,
+    e: &AnalogEntry,
+    k: usize,
+    kind: ChannelKind,
+    channels: &mut Vec<ChannelInfo>,
+) -> Result<(Spec, Conversion), ComediError> {
+    let (direction, insn) = match kind {
+        ChannelKind::AnalogInput => (Direction::ToPhysical, INSN_READ),
+        _ => (Direction::FromPhysical, INSN_WRITE),
+    };
+    let (conv, cal) = dev
+        .conversion(e.subdevice, e.channel, e.range, direction)
+        .ok_or_else(|| {
+            ComediError::Map(format!(
+                "device `{}` subdevice {} channel {} has no range {} for {}",
+                e.device, e.subdevice, e.channel, e.range, e.signal
+            ))
+        })?;
+    channels.push(ChannelInfo {
+        kind,
+        signal: e.signal.clone(),
+        index: k,
+        device: e.device.clone(),
+        subdevice: e.subdevice,
+        channel: e.channel,
+        range: Some(e.range),
+        conversion: Some(conv),
+        calibration: Some(cal),
+        active_high: None,
+    });
+    let spec = Spec {
+        insn,
+        n: 1,
+        subdev: e.subdevice,
+        chanspec: cr_pack(e.channel, e.range, aref_code(e.aref)),
+        label: e.signal.clone(),
+    };
+    Ok((spec, conv))
+}
+
 fn build_device(
     dev: Device,
     map: &ChannelMap,
@@ -465,34 +508,14 @@ fn build_device(
         if e.device != name {
             continue;
         }
-        let (conv, cal) = dev
-            .conversion(e.subdevice, e.channel, e.range, Direction::ToPhysical)
-            .expect("validated range");
-        rd.push(Spec {
-            insn: INSN_READ,
-            n: 1,
-            subdev: e.subdevice,
-            chanspec: cr_pack(e.channel, e.range, aref_code(e.aref)),
-            label: e.signal.clone(),
-        });
+        let (spec, conv) = analog_channel(&dev, e, k, ChannelKind::AnalogInput, channels)?;
+        rd.push(spec);
         ai.push(AiSlot {
             scan_index: k,
             data: words,
             conv,
         });
         words += 1;
-        channels.push(ChannelInfo {
-            kind: ChannelKind::AnalogInput,
-            signal: e.signal.clone(),
-            index: k,
-            device: name.clone(),
-            subdevice: e.subdevice,
-            channel: e.channel,
-            range: Some(e.range),
-            conversion: Some(conv),
-            calibration: Some(cal),
-            active_high: None,
-        });
     }
     let mut di = Vec::new();
     let groups = bits_groups(
@@ -526,16 +549,8 @@ fn build_device(
         if e.device != name {
             continue;
         }
-        let (conv, cal) = dev
-            .conversion(e.subdevice, e.channel, e.range, Direction::FromPhysical)
-            .expect("validated range");
-        wr.push(Spec {
-            insn: INSN_WRITE,
-            n: 1,
-            subdev: e.subdevice,
-            chanspec: cr_pack(e.channel, e.range, aref_code(e.aref)),
-            label: e.signal.clone(),
-        });
+        let (spec, conv) = analog_channel(&dev, e, k, ChannelKind::AnalogOutput, channels)?;
+        wr.push(spec);
         ao.push(AoSlot {
             frame_index: k,
             data: words,
@@ -543,18 +558,6 @@ fn build_device(
             zero_code: conv.to_code(0.0).unwrap_or(0),
         });
         words += 1;
-        channels.push(ChannelInfo {
-            kind: ChannelKind::AnalogOutput,
-            signal: e.signal.clone(),
-            index: k,
-            device: name.clone(),
-            subdevice: e.subdevice,
-            channel: e.channel,
-            range: Some(e.range),
-            conversion: Some(conv),
-            calibration: Some(cal),
-            active_high: None,
-        });
     }
     let mut dout = Vec::new();
     let groups = bits_groups(
