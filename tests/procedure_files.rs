@@ -108,15 +108,17 @@ fn every_shipped_procedure_passes_check() {
 }
 
 #[test]
-fn the_comedi_backend_is_refused_with_one_clear_sentence() {
+fn the_comedi_backend_without_boards_is_refused_with_one_clear_sentence() {
+    // No lab boards here: no libcomedi, or no /dev/comedi0.
     let mut opts = RunOptions::new("six-decentralized");
     opts.backend = maglevd::Backend::Comedi;
     let err = maglevd::run(&opts, None)
         .err()
         .expect("refused")
         .to_string();
+    assert_eq!(err.lines().count(), 1, "{err}");
     assert!(
-        err.contains("comedi backend is not available in this build"),
+        err.contains("apt-get install libcomedi0") || err.contains("/dev/comedi0"),
         "{err}"
     );
 }

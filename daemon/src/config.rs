@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 use maglev_calibration::{read_toml, Checker, FileError};
 use serde::{Deserialize, Serialize};
 
+use crate::interlock::{Fault, Reaction};
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
@@ -21,6 +23,99 @@ pub struct Config {
     pub rt_loop: LoopConfig,
     pub realtime: RealtimeConfig,
     pub log: LogConfig,
+    /// The interlock table (issue 5, SAFETY.md).
+    pub interlocks: InterlocksConfig,
+}
+
+/// One interlock as data: its limit, how long its condition must hold
+/// before it trips (debounce), the reaction, and the deadline it promises
+/// from the condition's onset to the trip (the tests check it).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InterlockSpec {
+    /// The limit in SI units; absent: the parameter file's value (gap,
+    /// current, saturation limits) or none (e-stop, DAQ error).
+    #[serde(default)]
+    pub limit: Option<f64>,
+    #[serde(default)]
+    pub debounce_s: f64,
+    pub reaction: Reaction,
+    pub deadline_s: f64,
+}
+
+impl InterlockSpec {
+    const fn new(limit: Option<f64>, debounce_s: f64, reaction: Reaction, deadline_s: f64) -> Self {
+        Self {
+            limit,
+            debounce_s,
+            reaction,
+            deadline_s,
+        }
+    }
+}
+
+/// The interlock table: one entry per fault, named as the fault is in the
+/// log (`Fault::name`), each proven by a test in `tests/interlocks.rs`.
+/// Faults outside it keep their built-in limits and reactions (SAFETY.md
+/// lists them): overruns, stage failures, operator aborts, and the checks
+/// without an end-to-end test yet (`gap_above_max_safe`, `coil_thermal`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InterlocksConfig {
+    /// The simulated amplifiers disable themselves when the heartbeat line
+    /// has not toggled for this long (s).
+    pub heartbeat_watchdog_s: f64,
+    /// Time constant of each coil's I^2 t thermal model (s; the
+    /// `coil_thermal` check, built in, Land, limit the continuous rating).
+    pub coil_thermal_time_constant_s: f64,
+    pub gap_below_min_safe: InterlockSpec,
+    pub lateral_limit: InterlockSpec,
+    pub coil_over_current: InterlockSpec,
+    pub current_disagree: InterlockSpec,
+    pub amplifier_fault: InterlockSpec,
+    pub estop: InterlockSpec,
+    pub software_estop: InterlockSpec,
+    pub sensor_invalid: InterlockSpec,
+    pub sensor_stuck: InterlockSpec,
+    pub daq_error: InterlockSpec,
+}
+
+impl Default for InterlocksConfig {
+    fn default() -> Self {
+        use Reaction::{Land, SafeOff};
+        Self {
+            heartbeat_watchdog_s: 0.005,
+            coil_thermal_time_constant_s: 60.0,
+            gap_below_min_safe: InterlockSpec::new(None, 0.0, Land, 0.0002),
+            lateral_limit: InterlockSpec::new(Some(0.005), 0.001, Land, 0.0012),
+            coil_over_current: InterlockSpec::new(None, 0.0, SafeOff, 0.0002),
+            current_disagree: InterlockSpec::new(Some(4.0), 0.02, Land, 0.030),
+            amplifier_fault: InterlockSpec::new(None, 0.0, SafeOff, 0.0002),
+            estop: InterlockSpec::new(None, 0.0, SafeOff, 0.0002),
+            software_estop: InterlockSpec::new(None, 0.0, SafeOff, 0.0002),
+            sensor_invalid: InterlockSpec::new(None, 0.0, Land, 0.0002),
+            sensor_stuck: InterlockSpec::new(Some(0.05), 0.0, Land, 0.0502),
+            daq_error: InterlockSpec::new(None, 0.0, SafeOff, 0.0002),
+        }
+    }
+}
+
+impl InterlocksConfig {
+    /// Every entry with its fault, in table order.
+    pub fn entries(&self) -> [(Fault, &InterlockSpec); 10] {
+        [
+            (Fault::GapBelowMinSafe, &self.gap_below_min_safe),
+            (Fault::LateralLimit, &self.lateral_limit),
+            (Fault::CoilOverCurrent, &self.coil_over_current),
+            (Fault::CurrentDisagree, &self.current_disagree),
+            (Fault::AmplifierFault, &self.amplifier_fault),
+            (Fault::EStop, &self.estop),
+            (Fault::SoftwareEStop, &self.software_estop),
+            (Fault::SensorInvalid, &self.sensor_invalid),
+            (Fault::SensorStuck, &self.sensor_stuck),
+            (Fault::DaqError, &self.daq_error),
+        ]
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -117,6 +212,7 @@ impl Default for Config {
             rt_loop: LoopConfig::default(),
             realtime: RealtimeConfig::default(),
             log: LogConfig::default(),
+            interlocks: InterlocksConfig::default(),
         }
     }
 }
@@ -187,6 +283,48 @@ impl Config {
             self.log.chunk_size_bytes,
             "must be at least 4096",
         );
+        let il = &self.interlocks;
+        c.require(
+            il.heartbeat_watchdog_s.is_finite() && il.heartbeat_watchdog_s >= 2.0 / l.rate_hz,
+            "interlocks.heartbeat_watchdog_s",
+            il.heartbeat_watchdog_s,
+            "must be at least two ticks (the heartbeat toggles once a tick)",
+        );
+        c.require(
+            il.coil_thermal_time_constant_s.is_finite() && il.coil_thermal_time_constant_s > 0.0,
+            "interlocks.coil_thermal_time_constant_s",
+            il.coil_thermal_time_constant_s,
+            "must be above zero",
+        );
+        for (f, spec) in il.entries() {
+            let field = |x: &str| format!("interlocks.{}.{x}", f.name());
+            c.require(
+                spec.debounce_s.is_finite() && spec.debounce_s >= 0.0,
+                &field("debounce_s"),
+                spec.debounce_s,
+                "must be zero or more seconds",
+            );
+            c.require(
+                spec.deadline_s.is_finite() && spec.deadline_s >= spec.debounce_s,
+                &field("deadline_s"),
+                spec.deadline_s,
+                "must be finite and not below debounce_s (the trip cannot beat its debounce)",
+            );
+            if let Some(v) = spec.limit {
+                c.require(
+                    v.is_finite() && v > 0.0,
+                    &field("limit"),
+                    v,
+                    "must be above zero",
+                );
+            }
+            c.require(
+                spec.reaction >= Reaction::Warn,
+                &field("reaction"),
+                spec.reaction.name(),
+                "must be warn, land or safe_off",
+            );
+        }
         c.finish()
     }
 }

@@ -1,13 +1,29 @@
-//! The interlocks' hooks (issue 5 fills them in): one ordered reaction
-//! enum, the highest active reaction wins and is latched, and the first
-//! fault that tripped is latched (PX4's failsafe framework, LinuxCNC's
-//! estop_latch). What exists now: the gap limits `min_safe_m` / `max_safe_m`
-//! of the parameter file, invalid sensor readings, e-stop, amplifier fault,
-//! DAQ errors and overruns, each with its reaction.
+//! The interlocks (issue 5): one ordered reaction enum, the highest active
+//! reaction wins and is latched, and the first fault that tripped is latched
+//! with its magnet, value and tick (PX4's failsafe framework, LinuxCNC's
+//! estop_latch). The latch starts faulted after boot: nothing is energized
+//! until an operator's acknowledgement arrives with every condition clear.
+//! Each fault's limit, debounce, reaction and deadline are data
+//! (`[interlocks]` in the daemon's config, [`crate::config::InterlocksConfig`]);
+//! the loop evaluates them every tick without allocating. SAFETY.md at the
+//! repository's root tabulates them with the test that proves each.
 
 /// What the loop does about the faults in force, in order of precedence:
 /// the highest wins.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
 #[repr(u8)]
 pub enum Reaction {
     #[default]
@@ -57,10 +73,27 @@ pub enum Fault {
     StageFailed = 10,
     /// The operator (command ring, signal, `--abort-after`) asked to abort.
     OperatorAbort = 11,
+    /// The software e-stop (`Command::EStop`): the same reaction as the button.
+    SoftwareEStop = 12,
+    /// An active magnet's monitored coil current above its peak limit
+    /// (`magnet.max_peak_current_a`).
+    CoilOverCurrent = 13,
+    /// An active coil's I^2 t thermal state (first-order, time constant
+    /// `coil_thermal.time_constant_s`) above the square of its continuous
+    /// rating (`magnet.max_continuous_current_a`).
+    CoilThermal = 14,
+    /// An enabled amplifier's current monitor differs from its command by
+    /// more than the limit for longer than the current loop allows.
+    CurrentDisagree = 15,
+    /// A laser's lateral displacement beyond its limit.
+    LateralLimit = 16,
+    /// An active magnet's gap sensor reads the same raw value for longer
+    /// than the limit allows (noise alone moves it every few ticks).
+    SensorStuck = 17,
 }
 
 impl Fault {
-    pub const ALL: [Fault; 11] = [
+    pub const ALL: [Fault; 17] = [
         Fault::GapBelowMinSafe,
         Fault::GapAboveMaxSafe,
         Fault::SensorInvalid,
@@ -72,7 +105,16 @@ impl Fault {
         Fault::OverrunsRepeated,
         Fault::StageFailed,
         Fault::OperatorAbort,
+        Fault::SoftwareEStop,
+        Fault::CoilOverCurrent,
+        Fault::CoilThermal,
+        Fault::CurrentDisagree,
+        Fault::LateralLimit,
+        Fault::SensorStuck,
     ];
+
+    /// One slot per discriminant (`Fault as usize`), for the loop's tables.
+    pub const SLOTS: usize = 18;
 
     pub fn name(self) -> &'static str {
         match self {
@@ -88,10 +130,17 @@ impl Fault {
             Self::OverrunsRepeated => "overruns_repeated",
             Self::StageFailed => "stage_failed",
             Self::OperatorAbort => "operator_abort",
+            Self::SoftwareEStop => "software_estop",
+            Self::CoilOverCurrent => "coil_over_current",
+            Self::CoilThermal => "coil_thermal",
+            Self::CurrentDisagree => "current_disagree",
+            Self::LateralLimit => "lateral_limit",
+            Self::SensorStuck => "sensor_stuck",
         }
     }
 
-    /// The reaction each fault asks for.
+    /// The reaction each fault asks for by default (the config's
+    /// `[interlocks]` table may change it for the configurable ones).
     pub fn reaction(self) -> Reaction {
         match self {
             Self::None => Reaction::None,
@@ -101,9 +150,21 @@ impl Fault {
             | Self::SensorInvalid
             | Self::OverrunsRepeated
             | Self::StageFailed
-            | Self::OperatorAbort => Reaction::Land,
-            Self::EStop | Self::AmplifierFault | Self::DaqError => Reaction::SafeOff,
+            | Self::OperatorAbort
+            | Self::CoilThermal
+            | Self::CurrentDisagree
+            | Self::LateralLimit
+            | Self::SensorStuck => Reaction::Land,
+            Self::EStop
+            | Self::SoftwareEStop
+            | Self::AmplifierFault
+            | Self::DaqError
+            | Self::CoilOverCurrent => Reaction::SafeOff,
         }
+    }
+
+    pub fn from_name(name: &str) -> Option<Fault> {
+        Self::ALL.iter().copied().find(|f| f.name() == name)
     }
 
     pub fn bit(self) -> u32 {
@@ -119,16 +180,48 @@ impl Fault {
     }
 }
 
-/// The latch: the reaction in force only rises during a run (a reset needs
-/// an operator's acknowledgement, issue 5), and the first fault whose
-/// reaction is `Land` or higher is kept.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+// Active faults travel as bits of a u32 (`Sample::active_faults`).
+const _: () = assert!(Fault::SLOTS <= 32);
+
+/// The latch: the reaction in force only rises until an operator's
+/// acknowledgement resets it with every condition clear, and the first fault
+/// whose reaction is `Land` or higher is kept with its magnet and value. It
+/// starts faulted (`reset_ok` false, LinuxCNC's estop_latch): the loop keeps
+/// the amplifiers disabled and the heartbeat still until a reset edge
+/// ([`Interlocks::acknowledge`]) finds no fault active.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Interlocks {
     pub reaction: Reaction,
     pub first_fault: Fault,
     pub first_fault_tick: u64,
+    /// The magnet (1-based, 0 for none) and value (SI) of the first fault.
+    pub first_fault_magnet: u8,
+    pub first_fault_value: f64,
     /// The faults active on the last tick (bits).
     pub active: u32,
+    /// Acknowledged with every condition clear since boot or the last trip.
+    pub reset_ok: bool,
+    /// The reaction of each fault, by discriminant.
+    pub reactions: [Reaction; Fault::SLOTS],
+}
+
+impl Default for Interlocks {
+    fn default() -> Self {
+        let mut reactions = [Reaction::None; Fault::SLOTS];
+        for f in Fault::ALL {
+            reactions[f as usize] = f.reaction();
+        }
+        Self {
+            reaction: Reaction::None,
+            first_fault: Fault::None,
+            first_fault_tick: 0,
+            first_fault_magnet: 0,
+            first_fault_value: 0.0,
+            active: 0,
+            reset_ok: false,
+            reactions,
+        }
+    }
 }
 
 /// What changed on this tick, for events.
@@ -141,17 +234,42 @@ pub struct Update {
 }
 
 impl Interlocks {
+    /// The latch with each fault's reaction from a table (by discriminant).
+    pub fn with_reactions(reactions: [Reaction; Fault::SLOTS]) -> Self {
+        Self {
+            reactions,
+            ..Self::default()
+        }
+    }
+
+    /// The reaction `f` asks for here.
+    pub fn reaction_of(&self, f: Fault) -> Reaction {
+        self.reactions[f as usize]
+    }
+
     /// Takes this tick's active faults (bits) and latches.
     pub fn update(&mut self, tick: u64, active: u32) -> Update {
+        self.update_detailed(tick, active, &[(0, 0.0); Fault::SLOTS])
+    }
+
+    /// As [`Interlocks::update`], with each fault's magnet (1-based, 0 for
+    /// none) and value, by discriminant, for the latched first fault.
+    pub fn update_detailed(
+        &mut self,
+        tick: u64,
+        active: u32,
+        detail: &[(u8, f64); Fault::SLOTS],
+    ) -> Update {
         let raised = active & !self.active;
         self.active = active;
         let before = self.reaction;
         for f in Fault::ALL {
             if active & f.bit() != 0 {
-                let r = f.reaction();
+                let r = self.reaction_of(f);
                 if r >= Reaction::Land && self.first_fault == Fault::None {
                     self.first_fault = f;
                     self.first_fault_tick = tick;
+                    (self.first_fault_magnet, self.first_fault_value) = detail[f as usize];
                 }
                 // Warnings are not latched into the reaction in force.
                 if r > self.reaction && r >= Reaction::Land {
@@ -159,21 +277,105 @@ impl Interlocks {
                 }
             }
         }
+        if self.reaction >= Reaction::Land {
+            // A trip needs a new acknowledgement.
+            self.reset_ok = false;
+        }
         Update {
             raised,
             reaction_rose: self.reaction > before,
         }
     }
 
+    /// The operator's reset edge: accepted only with no fault active at all
+    /// (warnings included); it clears the latched reaction and first fault.
+    /// Returns whether the latch is now OK.
+    pub fn acknowledge(&mut self) -> bool {
+        if self.active == 0 {
+            self.reaction = Reaction::None;
+            self.first_fault = Fault::None;
+            self.first_fault_tick = 0;
+            self.first_fault_magnet = 0;
+            self.first_fault_value = 0.0;
+            self.reset_ok = true;
+        }
+        self.reset_ok
+    }
+
     /// The reaction of this tick: the latched one, or Warn while a warning is active.
     pub fn current(&self) -> Reaction {
         let warn = Fault::ALL
             .iter()
-            .any(|f| self.active & f.bit() != 0 && f.reaction() == Reaction::Warn);
+            .any(|f| self.active & f.bit() != 0 && self.reaction_of(*f) == Reaction::Warn);
         if self.reaction == Reaction::None && warn {
             Reaction::Warn
         } else {
             self.reaction
+        }
+    }
+}
+
+/// Per fault: a raw condition becomes an active fault only after it has held
+/// for its debounce (in ticks); it clears at once when the condition clears.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Debounce {
+    need: [u32; Fault::SLOTS],
+    count: [u32; Fault::SLOTS],
+}
+
+impl Debounce {
+    /// `need[f as usize]`: ticks a condition must hold (0 and 1 both mean at once).
+    pub fn new(need: [u32; Fault::SLOTS]) -> Self {
+        Self {
+            need,
+            count: [0; Fault::SLOTS],
+        }
+    }
+
+    /// This tick's raw conditions (bits) -> the faults that are active.
+    #[inline]
+    pub fn apply(&mut self, raw: u32) -> u32 {
+        let mut active = 0;
+        for k in 1..Fault::SLOTS {
+            if raw & (1 << k) != 0 {
+                self.count[k] = self.count[k].saturating_add(1);
+                if self.count[k] >= self.need[k].max(1) {
+                    active |= 1 << k;
+                }
+            } else {
+                self.count[k] = 0;
+            }
+        }
+        active
+    }
+}
+
+/// The I^2 t thermal model of one coil: a first-order lag of the current's
+/// square, `tau d(theta)/dt = I^2 - theta`, so `theta` settles at the square
+/// of the RMS current over the last few `tau`. It trips when `theta` passes
+/// the square of the continuous rating: a coil may carry its peak current
+/// for a while, never more than its continuous rating on average.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CoilThermal {
+    /// Per coil, A^2.
+    pub theta_a2: [f64; 6],
+    alpha: f64,
+}
+
+impl CoilThermal {
+    pub fn new(dt_s: f64, time_constant_s: f64) -> Self {
+        Self {
+            theta_a2: [0.0; 6],
+            alpha: 1.0 - (-dt_s / time_constant_s).exp(),
+        }
+    }
+
+    #[inline]
+    pub fn update(&mut self, current_a: &[f64; 6]) {
+        for (t, i) in self.theta_a2.iter_mut().zip(current_a) {
+            if i.is_finite() {
+                *t += self.alpha * (i * i - *t);
+            }
         }
     }
 }
@@ -208,5 +410,74 @@ mod tests {
         assert_eq!(i.first_fault_tick, 5);
         assert_eq!(i.reaction, Reaction::SafeOff);
         assert_eq!(i.current(), Reaction::SafeOff);
+    }
+
+    #[test]
+    fn the_latch_starts_faulted_and_resets_only_with_every_condition_clear() {
+        let mut i = Interlocks::default();
+        assert!(!i.reset_ok, "faulted after boot");
+        i.update(0, Fault::EStop.bit());
+        assert!(!i.acknowledge(), "refused while the e-stop is pressed");
+        assert_eq!(i.reaction, Reaction::SafeOff);
+        i.update(1, Fault::Overrun.bit());
+        assert!(!i.acknowledge(), "refused while a warning is active");
+        i.update(2, 0);
+        assert!(i.acknowledge());
+        assert_eq!(i.reaction, Reaction::None);
+        assert_eq!(i.first_fault, Fault::None);
+        i.update(3, Fault::LateralLimit.bit());
+        assert!(!i.reset_ok, "a trip needs a new acknowledgement");
+    }
+
+    #[test]
+    fn the_first_fault_keeps_its_magnet_and_value() {
+        let mut i = Interlocks::default();
+        let mut d = [(0u8, 0.0f64); Fault::SLOTS];
+        d[Fault::CoilOverCurrent as usize] = (4, 36.5);
+        i.update_detailed(9, Fault::CoilOverCurrent.bit(), &d);
+        assert_eq!(
+            (i.first_fault, i.first_fault_magnet, i.first_fault_value),
+            (Fault::CoilOverCurrent, 4, 36.5)
+        );
+    }
+
+    #[test]
+    fn debounce_needs_the_condition_to_hold_and_clears_at_once() {
+        let mut need = [0u32; Fault::SLOTS];
+        need[Fault::CurrentDisagree as usize] = 3;
+        let mut d = Debounce::new(need);
+        let b = Fault::CurrentDisagree.bit() | Fault::EStop.bit();
+        assert_eq!(d.apply(b), Fault::EStop.bit());
+        assert_eq!(d.apply(b), Fault::EStop.bit());
+        assert_eq!(d.apply(b), b);
+        assert_eq!(d.apply(0), 0);
+        assert_eq!(d.apply(b), Fault::EStop.bit());
+    }
+
+    #[test]
+    fn the_thermal_model_settles_at_the_square_of_the_rms_current() {
+        let mut t = CoilThermal::new(1e-3, 1.0);
+        for _ in 0..20_000 {
+            t.update(&[30.0, 0.0, 10.0, 0.0, 0.0, 0.0]);
+        }
+        assert!((t.theta_a2[0] - 900.0).abs() < 1e-3);
+        assert!((t.theta_a2[2] - 100.0).abs() < 1e-3);
+        // One time constant of 35 A from cold reaches 63 %.
+        let mut t = CoilThermal::new(1e-3, 1.0);
+        for _ in 0..1000 {
+            t.update(&[35.0; 6]);
+        }
+        assert!((t.theta_a2[0] / 1225.0 - 0.632).abs() < 0.01);
+    }
+
+    #[test]
+    fn every_fault_has_a_unique_name_and_slot() {
+        let mut seen = std::collections::HashSet::new();
+        for f in Fault::ALL {
+            assert!((f as usize) < Fault::SLOTS);
+            assert!(seen.insert(f.name()));
+            assert_eq!(Fault::from_name(f.name()), Some(f));
+            assert_eq!(Fault::from_u8(f as u8), f);
+        }
     }
 }

@@ -17,7 +17,7 @@ use rtrb::{Consumer, Producer};
 
 use crate::config::RealtimeConfig;
 use crate::histogram::Histogram;
-use crate::interlock::{Fault, Interlocks, Reaction};
+use crate::interlock::{CoilThermal, Debounce, Fault, Interlocks, Reaction};
 use crate::procedure::{ProcedureFile, StageKind, TestInput};
 use crate::profile::Ramp;
 use crate::sample::{Condition, Event, EventKind, FailReason, Sample, LATERALS, MAGNETS};
@@ -27,6 +27,92 @@ use crate::sample::{Condition, Event, EventKind, FailReason, Sample, LATERALS, M
 pub enum Command {
     /// Abort the procedure: a controlled landing, then disarm.
     Abort,
+    /// The software e-stop: safe-off at once, as the button.
+    EStop,
+    /// The operator's acknowledgement: a reset edge for the interlock latch,
+    /// accepted only with every condition clear.
+    Acknowledge,
+}
+
+/// The interlock table compiled for the loop (config + parameter file),
+/// plain `Copy` data: limits in SI, debounces in ticks, reactions by fault.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InterlockLimits {
+    pub reactions: [Reaction; Fault::SLOTS],
+    pub debounce_ticks: [u32; Fault::SLOTS],
+    pub min_safe_m: f64,
+    pub max_safe_m: f64,
+    pub lateral_max_m: f64,
+    pub peak_current_a: f64,
+    pub continuous_current_a: f64,
+    pub thermal_time_constant_s: f64,
+    pub disagree_a: f64,
+    /// The largest current the amplifier can be commanded (the DAQ's +-10 V).
+    pub command_full_scale_a: f64,
+    pub stuck_ticks: u32,
+    /// The current loop's model (Eq. 4.21-4.22 without back-EMF): K_A, bus, R,
+    /// and the coil's inductance at the largest and the smallest gap it can
+    /// have (L ~ 1/z, Eq. 2.9): a healthy coil's current stays between the
+    /// fast and the slow model's.
+    pub amplifier_gain_v_per_a: f64,
+    pub bus_voltage_v: f64,
+    pub coil_resistance_ohm: f64,
+    pub inductance_fast_h: f64,
+    pub inductance_slow_h: f64,
+}
+
+impl InterlockLimits {
+    pub fn new(c: &crate::config::InterlocksConfig, params: &BogieParams, dt_s: f64) -> Self {
+        let mut reactions = Interlocks::default().reactions;
+        let mut debounce_ticks = [0u32; Fault::SLOTS];
+        for (f, spec) in c.entries() {
+            reactions[f as usize] = spec.reaction;
+            debounce_ticks[f as usize] = (spec.debounce_s / dt_s).round() as u32;
+        }
+        let or = |v: Option<f64>, d: f64| v.unwrap_or(d);
+        Self {
+            reactions,
+            debounce_ticks,
+            min_safe_m: or(c.gap_below_min_safe.limit, params.gap.min_safe_m),
+            max_safe_m: params.gap.max_safe_m,
+            lateral_max_m: or(c.lateral_limit.limit, 0.005),
+            peak_current_a: or(c.coil_over_current.limit, params.magnet.max_peak_current_a),
+            continuous_current_a: params.magnet.max_continuous_current_a,
+            thermal_time_constant_s: c.coil_thermal_time_constant_s,
+            disagree_a: or(c.current_disagree.limit, 4.0),
+            command_full_scale_a: params.amplifier.command_full_scale_a,
+            stuck_ticks: (or(c.sensor_stuck.limit, 0.05) / dt_s).round().max(2.0) as u32,
+            amplifier_gain_v_per_a: params.amplifier.gain_v_per_a,
+            bus_voltage_v: params.amplifier.bus_voltage_v,
+            coil_resistance_ohm: params.magnet.coil_resistance_ohm,
+            inductance_fast_h: params.magnet.coil_inductance_h * params.gap.nominal_m
+                / params.gap.resting_m,
+            inductance_slow_h: params.magnet.coil_inductance_h * params.gap.nominal_m
+                / params.gap.min_safe_m,
+        }
+    }
+
+    /// One tick of the current loop's model: the current an amplifier
+    /// given `command_a` should reach from `current_a` (first order with
+    /// the pole (K_A + R) / L, the output clamped at the bus).
+    #[inline]
+    pub fn expected_current(
+        &self,
+        current_a: f64,
+        command_a: f64,
+        inductance_h: f64,
+        dt_s: f64,
+    ) -> f64 {
+        let v = (self.amplifier_gain_v_per_a * (command_a - current_a))
+            .clamp(-self.bus_voltage_v, self.bus_voltage_v);
+        let next = current_a + (v - self.coil_resistance_ohm * current_a) / inductance_h * dt_s;
+        // Explicit Euler must not step past the command (the pole is fast).
+        if (next - command_a).signum() != (current_a - command_a).signum() {
+            command_a
+        } else {
+            next
+        }
+    }
 }
 
 /// How the loop keeps time.
@@ -285,8 +371,14 @@ pub struct LoopSetup {
     pub timing: Timing,
     pub period_ns: u64,
     pub max_consecutive_overruns: u32,
+    pub limits: InterlockLimits,
+    /// The operator acknowledges the interlocks at the first tick (`maglevd
+    /// run` is that acknowledgement); otherwise it comes as `Command::Acknowledge`.
+    pub acknowledge_on_start: bool,
     /// Abort at this tick (a drill, or a test of the landing path).
     pub abort_at_tick: Option<u64>,
+    /// Press the software e-stop at this tick (a drill, or a test).
+    pub software_estop_at_tick: Option<u64>,
     /// Give up after this many ticks whatever the stage (a backstop).
     pub max_ticks: u64,
     pub realtime: RealtimeConfig,
@@ -409,6 +501,8 @@ struct TickInputs<'a> {
     abort: bool,
     estop: bool,
     amp_fault: bool,
+    /// The interlock latch is OK (acknowledged, nothing tripped since).
+    reset_ok: bool,
     active: &'a [bool; MAGNETS],
 }
 
@@ -569,6 +663,7 @@ impl Sequencer {
                     |l| m.lateral_m[l],
                 );
                 let check = first_failing([
+                    (inp.reset_ok, Condition::Acknowledged, 0, 0.0, 1.0),
                     (!inp.estop, Condition::EStopReleased, 0, 1.0, 0.0),
                     (!inp.amp_fault, Condition::AmplifierFaultClear, 0, 1.0, 0.0),
                     (
@@ -871,7 +966,19 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
     let mut report_write = Histogram::new();
     let mut stages = [StageStats::default(); 6];
     let mut seq = Sequencer::new(&plan);
-    let mut interlocks = Interlocks::default();
+    let limits = setup.limits;
+    let mut interlocks = Interlocks::with_reactions(limits.reactions);
+    let mut debounce = Debounce::new(limits.debounce_ticks);
+    let mut thermal = CoilThermal::new(dt, limits.thermal_time_constant_s);
+    let mut acknowledged = false;
+    let mut ack_request = setup.acknowledge_on_start;
+    let mut software_estop = false;
+    let mut stuck_count = [0u32; MAGNETS];
+    let mut last_gap_v = [f64::NAN; MAGNETS];
+    let mut written_cmd = [0.0f64; MAGNETS];
+    let mut written_enable = false;
+    let mut expected_fast_a = [0.0f64; MAGNETS];
+    let mut expected_slow_a = [0.0f64; MAGNETS];
     let mut scan = InputScan::default();
     let mut m = Measurements::at([0.0; MAGNETS], [0.0; MAGNETS]);
     let mut out = OutputFrame::default();
@@ -921,7 +1028,12 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
                         events.push(tick, EventKind::AbortRequested);
                     }
                 }
+                Command::EStop => software_estop = true,
+                Command::Acknowledge => ack_request = true,
             }
+        }
+        if setup.software_estop_at_tick == Some(tick) {
+            software_estop = true;
         }
         if setup.abort_at_tick == Some(tick) && !abort {
             abort = true;
@@ -931,30 +1043,93 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         let estop = index.estop.is_asserted(scan.di);
         let amp_fault = index.amplifier_fault.is_asserted(scan.di);
         let mut faults = 0u32;
-        let (mut fault_magnet, mut fault_value) = (0u8, 0.0f64);
+        let mut detail = [(0u8, 0.0f64); Fault::SLOTS];
+        let mut raise = |faults: &mut u32, f: Fault, magnet: usize, value: f64| {
+            if *faults & f.bit() == 0 {
+                detail[f as usize] = (magnet as u8, value);
+            }
+            *faults |= f.bit();
+        };
+        thermal.update(&m.current_a);
+        let cont2 = limits.continuous_current_a * limits.continuous_current_a;
         for i in 0..MAGNETS {
             if !active[i] {
                 continue;
             }
             if !m.magnet_valid[i] {
-                faults |= Fault::SensorInvalid.bit();
-                fault_magnet = (i + 1) as u8;
-            } else if m.gap_m[i] < plan.min_safe_m {
-                faults |= Fault::GapBelowMinSafe.bit();
-                (fault_magnet, fault_value) = ((i + 1) as u8, m.gap_m[i]);
-            } else if m.gap_m[i] > plan.max_safe_m {
-                faults |= Fault::GapAboveMaxSafe.bit();
-                (fault_magnet, fault_value) = ((i + 1) as u8, m.gap_m[i]);
+                let v = scan.ai_v[index.gap[i]];
+                raise(&mut faults, Fault::SensorInvalid, i + 1, v);
+            } else if m.gap_m[i] < limits.min_safe_m {
+                raise(&mut faults, Fault::GapBelowMinSafe, i + 1, m.gap_m[i]);
+            } else if m.gap_m[i] > limits.max_safe_m {
+                raise(&mut faults, Fault::GapAboveMaxSafe, i + 1, m.gap_m[i]);
+            }
+            // Stuck: the raw gap reading has not moved by one ADC step for too long.
+            let gv = scan.ai_v[index.gap[i]];
+            stuck_count[i] = if gv == last_gap_v[i] {
+                stuck_count[i].saturating_add(1)
+            } else {
+                0
+            };
+            last_gap_v[i] = gv;
+            if stuck_count[i] >= limits.stuck_ticks {
+                raise(
+                    &mut faults,
+                    Fault::SensorStuck,
+                    i + 1,
+                    stuck_count[i] as f64 * dt,
+                );
+            }
+            let c = m.current_a[i];
+            if c.abs() > limits.peak_current_a {
+                raise(&mut faults, Fault::CoilOverCurrent, i + 1, c);
+            }
+            if thermal.theta_a2[i] > cont2 {
+                raise(
+                    &mut faults,
+                    Fault::CoilThermal,
+                    i + 1,
+                    thermal.theta_a2[i].sqrt(),
+                );
+            }
+            // The monitor against the current loop's model driven by the
+            // commands the amplifier was given (slew at the bus included).
+            if written_enable && c.is_finite() {
+                let want =
+                    written_cmd[i].clamp(-limits.command_full_scale_a, limits.command_full_scale_a);
+                let (f, sl) = (limits.inductance_fast_h, limits.inductance_slow_h);
+                expected_fast_a[i] = limits.expected_current(expected_fast_a[i], want, f, dt);
+                expected_slow_a[i] = limits.expected_current(expected_slow_a[i], want, sl, dt);
+                let lo = expected_fast_a[i].min(expected_slow_a[i]) - limits.disagree_a;
+                let hi = expected_fast_a[i].max(expected_slow_a[i]) + limits.disagree_a;
+                if c < lo || c > hi {
+                    raise(&mut faults, Fault::CurrentDisagree, i + 1, c - want);
+                }
+            } else if c.is_finite() {
+                expected_fast_a[i] = c;
+                expected_slow_a[i] = c;
             }
         }
-        if !m.lateral_valid[0] || !m.lateral_valid[1] {
-            faults |= Fault::SensorInvalid.bit();
+        for l in 0..LATERALS {
+            if !m.lateral_valid[l] {
+                raise(
+                    &mut faults,
+                    Fault::SensorInvalid,
+                    0,
+                    scan.ai_v[index.lateral[l]],
+                );
+            } else if m.lateral_m[l].abs() > limits.lateral_max_m {
+                raise(&mut faults, Fault::LateralLimit, l + 1, m.lateral_m[l]);
+            }
         }
         if !monitors_ok {
             faults |= Fault::MonitorInvalid.bit();
         }
         if estop {
             faults |= Fault::EStop.bit();
+        }
+        if software_estop {
+            faults |= Fault::SoftwareEStop.bit();
         }
         if amp_fault {
             faults |= Fault::AmplifierFault.bit();
@@ -974,17 +1149,26 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         if abort {
             faults |= Fault::OperatorAbort.bit();
         }
-        let upd = interlocks.update(tick, faults);
+        let faults = debounce.apply(faults);
+        let upd = interlocks.update_detailed(tick, faults, &detail);
+        if ack_request {
+            // The reset edge: accepted only with every condition clear.
+            ack_request = false;
+            if interlocks.acknowledge() {
+                acknowledged = true;
+            }
+        }
         if upd.raised != 0 {
             for f in Fault::ALL {
                 if upd.raised & f.bit() != 0 {
+                    let (magnet, value) = detail[f as usize];
                     events.push(
                         tick,
                         EventKind::Fault {
                             fault: f,
-                            reaction: f.reaction(),
-                            magnet: fault_magnet,
-                            value: fault_value,
+                            reaction: interlocks.reaction_of(f),
+                            magnet,
+                            value,
                         },
                     );
                 }
@@ -1010,6 +1194,7 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
                 abort,
                 estop,
                 amp_fault,
+                reset_ok: interlocks.reset_ok,
                 active: &active,
             },
             &mut events,
@@ -1026,7 +1211,8 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
             }
         }
         let mut enable = so.enable;
-        if interlocks.reaction == Reaction::SafeOff || seq.stage == StageKind::Done {
+        if interlocks.reaction == Reaction::SafeOff || seq.stage == StageKind::Done || !acknowledged
+        {
             cmd = [0.0; MAGNETS];
             enable = false;
         }
@@ -1037,11 +1223,15 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         }
         out.do_bits = 0;
         index.amplifier_enable.drive(&mut out.do_bits, enable);
-        heartbeat = !heartbeat && interlocks.reaction != Reaction::SafeOff;
+        // The watchdog output toggles only while the latch has been
+        // acknowledged and nothing asks for safe-off (LinuxCNC's estop_latch).
+        heartbeat = !heartbeat && acknowledged && interlocks.reaction != Reaction::SafeOff;
         index.heartbeat.drive(&mut out.do_bits, heartbeat);
         // 9. Write, timed here.
         let t2 = mono_ns();
         daq_error = guard.daq.write(&out).is_err();
+        written_cmd = cmd;
+        written_enable = enable;
         let t3 = mono_ns();
 
         // Statistics of the stage this tick ran in.

@@ -14,9 +14,10 @@ use maglev_controllers::{build_controller, Geometry};
 use maglev_drivers::channel_map::MapMode;
 use maglev_drivers::comedi::{hw_check, ComediDaq, HwCheckOptions, OpenOptions};
 use maglev_drivers::{ChannelMap, CurrentCommand, Daq, SensorModels};
+use maglev_sim::plant::ContactLog;
 use maglev_sim::{
-    BenchInputs, BogieModel, Drive, InitialState, Pacing, Plant, PlantConfig, SensorChain,
-    SensorSet, SimDaq, StaggerLayout,
+    BenchInputs, BogieModel, Drive, FaultSchedule, InitialState, Pacing, Plant, PlantConfig,
+    SafetyLog, SensorChain, SensorSet, SimDaq, StaggerLayout,
 };
 use serde_json::{json, Value};
 
@@ -24,7 +25,9 @@ use crate::config::{default_config_path, Config};
 use crate::interlock::Fault;
 use crate::logger::{self, LoggerReport, LoggerSetup, RecordedFile};
 use crate::procedure::{self, Procedure, StageKind};
-use crate::rt::{self, Command, Estimator, LoopIo, LoopReport, LoopSetup, Plan, Timing};
+use crate::rt::{
+    self, Command, Estimator, InterlockLimits, LoopIo, LoopReport, LoopSetup, Plan, Timing,
+};
 use crate::sample::MAGNETS;
 
 /// Which DAQ the run drives.
@@ -65,6 +68,10 @@ pub struct RunOptions {
     pub abort_after_s: Option<f64>,
     /// The simulated bench's e-stop and amplifier fault lines.
     pub bench: BenchInputs,
+    /// Faults the simulated bench injects, at plant times (sim backend only).
+    pub faults: FaultSchedule,
+    /// Press the software e-stop this many seconds after the loop starts.
+    pub software_estop_after_s: Option<f64>,
 }
 
 impl RunOptions {
@@ -78,6 +85,8 @@ impl RunOptions {
             seed: 1,
             abort_after_s: None,
             bench: BenchInputs::default(),
+            faults: FaultSchedule::default(),
+            software_estop_after_s: None,
         }
     }
 }
@@ -218,6 +227,9 @@ pub struct RunReport {
     /// How much later (s) the hold began than the simulated disturbance schedule assumed.
     pub hold_late_s: Option<f64>,
     pub period_s: f64,
+    /// The simulated bench's view (sim backend only): heartbeat watchdog,
+    /// injected faults' times, skid touchdowns, and the plant's rail contacts.
+    pub sim: Option<(SafetyLog, ContactLog)>,
 }
 
 impl RunReport {
@@ -475,6 +487,8 @@ fn sim_daq(opts: &RunOptions, p: &Prepared) -> Result<SimDaq, DaemonError> {
         Pacing::Lockstep,
     );
     daq.set_bench_inputs(opts.bench);
+    daq.set_heartbeat_watchdog(Some(p.config.interlocks.heartbeat_watchdog_s));
+    daq.set_fault_schedule(opts.faults.clone());
     Ok(daq)
 }
 
@@ -512,8 +526,13 @@ fn loop_setup(opts: &RunOptions, p: &Prepared) -> Result<LoopSetup, DaemonError>
         },
         period_ns,
         max_consecutive_overruns: p.config.rt_loop.max_consecutive_overruns,
+        limits: InterlockLimits::new(&p.config.interlocks, params, period_s),
+        acknowledge_on_start: true,
         abort_at_tick: opts
             .abort_after_s
+            .map(|s| (s / period_s).round().max(0.0) as u64),
+        software_estop_at_tick: opts
+            .software_estop_after_s
             .map(|s| (s / period_s).round().max(0.0) as u64),
         max_ticks: (budget_s / period_s).ceil() as u64,
         realtime: p.config.realtime,
@@ -531,11 +550,16 @@ pub fn execute(
     match opts.backend {
         Backend::Sim => {
             let daq = sim_daq(opts, &p)?;
-            execute_on(opts, p, daq, setup, stop)
+            // After the loop, the bench runs on 0.5 s with the outputs off:
+            // the bogie's end state (on its skids or not) is in the report.
+            execute_on(opts, p, daq, setup, stop, |d: &mut SimDaq| {
+                d.coast(0.5);
+                Some((*d.safety_log(), *d.plant().contacts()))
+            })
         }
         Backend::Comedi => {
             let daq = comedi_daq(&p)?;
-            execute_on(opts, p, daq, setup, stop)
+            execute_on(opts, p, daq, setup, stop, |_: &mut ComediDaq| None)
         }
     }
 }
@@ -546,6 +570,7 @@ fn execute_on<D: Daq + Send + 'static>(
     mut daq: D,
     setup: LoopSetup,
     stop: Option<Arc<AtomicBool>>,
+    probe: fn(&mut D) -> Option<(SafetyLog, ContactLog)>,
 ) -> Result<RunReport, DaemonError> {
     let params = &p.params;
     let period_ns = setup.period_ns;
@@ -635,7 +660,10 @@ fn execute_on<D: Daq + Send + 'static>(
     };
     let rt_thread = std::thread::Builder::new()
         .name("maglevd-rt".into())
-        .spawn(move || rt::run_loop(&mut daq, setup, io))
+        .spawn(move || {
+            let r = rt::run_loop(&mut daq, setup, io);
+            (r, probe(&mut daq))
+        })
         .map_err(|e| DaemonError::Thread(format!("cannot start the loop's thread: {e}")))?;
 
     let mut abort_sent = false;
@@ -648,7 +676,7 @@ fn execute_on<D: Daq + Send + 'static>(
         }
         std::thread::sleep(Duration::from_millis(2));
     }
-    let loop_report = match rt_thread.join() {
+    let (loop_report, sim) = match rt_thread.join() {
         Ok(r) => r,
         Err(_) => {
             let _ = logger.finish(None);
@@ -675,6 +703,7 @@ fn execute_on<D: Daq + Send + 'static>(
         active,
         stages,
         period_s,
+        sim,
     };
     let summary = report.summary_json();
     report.logger = logger.finish(Some(summary)).map_err(DaemonError::Log)?;

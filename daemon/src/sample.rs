@@ -146,6 +146,8 @@ pub enum Condition {
     GapsSettled,
     GapErrorWithinLimit,
     GapsLanded,
+    /// The operator acknowledged the interlocks with every condition clear.
+    Acknowledged,
 }
 
 impl Condition {
@@ -162,6 +164,7 @@ impl Condition {
             Self::GapsSettled => "gaps_settled",
             Self::GapErrorWithinLimit => "gap_error_within_limit",
             Self::GapsLanded => "gaps_landed",
+            Self::Acknowledged => "acknowledged",
         }
     }
 }

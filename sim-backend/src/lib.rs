@@ -6,6 +6,7 @@
 
 pub mod butterworth;
 pub mod disturbance;
+pub mod faults;
 pub mod model;
 pub mod plant;
 pub mod scenario;
@@ -13,6 +14,7 @@ pub mod sensors;
 pub mod sim_daq;
 
 pub use disturbance::Disturbances;
+pub use faults::{FaultSchedule, InjectedFault, SafetyLog, ScheduledFault, SensorKind};
 pub use model::{BogieModel, Coords, StaggerLayout, MAGNETS};
 pub use plant::{Drive, InitialState, MagnetTruth, Plant, PlantConfig, PlantInputs, Truth};
 pub use sensors::{SensorChain, SensorSet};

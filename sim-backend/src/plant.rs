@@ -142,6 +142,8 @@ pub struct Plant {
     /// between expand around it (MagnetModel::terms_near), which keeps the
     /// transcendental functions off the hot path.
     anchors: [MagnetAnchor; MAGNETS],
+    /// Coils whose circuit is open (fault injection): no current flows.
+    coil_open: [bool; MAGNETS],
 }
 
 /// All magnets at one instant, one array per quantity (so the loops over
@@ -195,6 +197,7 @@ impl Plant {
             forces_now: Forces::default(),
             freewheel_sign: [0.0; MAGNETS],
             anchors: [first_anchor; MAGNETS],
+            coil_open: [false; MAGNETS],
         };
         plant.apply_holds();
         plant.refresh_anchors();
@@ -240,6 +243,17 @@ impl Plant {
 
     pub fn contacts(&self) -> &ContactLog {
         &self.contacts
+    }
+
+    /// Opens (or closes again) magnet `i`'s coil circuit (0-based): an open
+    /// coil carries no current from the next step on, whatever its amplifier does.
+    pub fn set_coil_open(&mut self, i: usize, open: bool) {
+        self.coil_open[i] = open;
+        if open {
+            self.x[CURRENT + i] = 0.0;
+            self.forces_now = self.forces(self.t, &self.x);
+            self.update_truth();
+        }
     }
 
     /// Sets the inputs held over the following control periods.
@@ -288,6 +302,11 @@ impl Plant {
             let after = self.x[CURRENT + i];
             if self.coil_is_freewheeling(i) && (before == 0.0 || after.signum() != before.signum())
             {
+                self.x[CURRENT + i] = 0.0;
+            }
+        }
+        for i in 0..MAGNETS {
+            if self.coil_open[i] {
                 self.x[CURRENT + i] = 0.0;
             }
         }
@@ -436,8 +455,12 @@ impl Plant {
                 -m.bus_voltage_v * self.freewheel_sign[i]
             };
             // Eq. 4.22 with the sign of ERRATA.md: L dI/dt = V - R I + L I z'/z.
-            rate[i] = (voltage[i] - m.coil_resistance_ohm * current) / f.inductance_h[i]
-                + current * f.gap_rate_m_s[i] / f.law_gap_m[i];
+            rate[i] = if self.coil_open[i] {
+                0.0
+            } else {
+                (voltage[i] - m.coil_resistance_ohm * current) / f.inductance_h[i]
+                    + current * f.gap_rate_m_s[i] / f.law_gap_m[i]
+            };
         }
         (voltage, rate)
     }

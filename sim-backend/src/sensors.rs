@@ -46,6 +46,18 @@ const HALL: usize = MAGNETS + 2;
 const ACCEL: usize = 2 * MAGNETS + 2;
 const MONITOR: usize = 3 * MAGNETS + 2;
 
+/// The channel (in [`SensorChain::sample`]'s order) of a sensor, 0-based.
+pub(crate) fn channel_of(kind: crate::faults::SensorKind, i: usize) -> usize {
+    use crate::faults::SensorKind;
+    match kind {
+        SensorKind::Gap => GAP + i.min(MAGNETS - 1),
+        SensorKind::Lateral => LATERAL + i.min(1),
+        SensorKind::Hall => HALL + i.min(MAGNETS - 1),
+        SensorKind::Accel => ACCEL + i.min(MAGNETS - 1),
+        SensorKind::Monitor => MONITOR + i.min(MAGNETS - 1),
+    }
+}
+
 /// The sensors' curves and noise.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorSet {

@@ -6,6 +6,12 @@
 //! sensors. In lockstep mode that is all: a run is as fast as the machine and
 //! bit-for-bit repeatable for a seed. In paced mode `read_scan` also waits
 //! until the scan's wall-clock time, so the plant runs in real time.
+//!
+//! The simulated amplifiers carry the lab's heartbeat watchdog (off unless
+//! [`SimDaq::set_heartbeat_watchdog`]): when the heartbeat output has not
+//! toggled for longer than its time they disable themselves, whatever the
+//! enable line says, and stay disabled until the enable line goes low. A
+//! [`FaultSchedule`] injects sensor, amplifier, coil, DAQ and loop faults.
 
 use std::time::{Duration, Instant};
 
@@ -13,9 +19,14 @@ use maglev_drivers::{
     ChannelMap, CurrentCommand, Daq, DaqError, InputScan, OutputFrame, SignalIndex,
 };
 
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_pcg::Pcg64Mcg;
+
+use crate::faults::{FaultSchedule, FaultState, InjectedFault, SafetyLog};
 use crate::model::MAGNETS;
 use crate::plant::{Plant, PlantInputs};
-use crate::sensors::SensorChain;
+use crate::sensors::{SensorChain, CHANNELS};
 
 /// How the simulated DAQ relates to wall-clock time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -42,6 +53,19 @@ pub struct SimDaq {
     pacing: Pacing,
     started: Option<Instant>,
     scans: u64,
+    /// The last outputs written, as the plant takes them (before the watchdog).
+    written: PlantInputs,
+    enable_line: bool,
+    watchdog_s: Option<f64>,
+    heartbeat_level: bool,
+    last_toggle_s: f64,
+    watchdog_tripped: bool,
+    schedule: FaultSchedule,
+    next_fault: usize,
+    faults: FaultState,
+    fault_rng: Pcg64Mcg,
+    safety: SafetyLog,
+    on_skid: [bool; MAGNETS],
 }
 
 impl SimDaq {
@@ -61,6 +85,165 @@ impl SimDaq {
             pacing,
             started: None,
             scans: 0,
+            written: PlantInputs::default(),
+            enable_line: false,
+            watchdog_s: None,
+            heartbeat_level: false,
+            last_toggle_s: 0.0,
+            watchdog_tripped: false,
+            schedule: FaultSchedule::default(),
+            next_fault: 0,
+            faults: FaultState::default(),
+            fault_rng: Pcg64Mcg::seed_from_u64(0x5afe),
+            safety: SafetyLog::default(),
+            on_skid: [true; MAGNETS],
+        }
+    }
+
+    /// Arms the amplifiers' heartbeat watchdog: they disable themselves when
+    /// the heartbeat line has not toggled for longer than `watchdog_s`
+    /// (`None`: no watchdog, the default).
+    pub fn set_heartbeat_watchdog(&mut self, watchdog_s: Option<f64>) {
+        self.watchdog_s = watchdog_s;
+        self.last_toggle_s = self.plant.time_s();
+    }
+
+    /// The faults to inject, at plant times.
+    pub fn set_fault_schedule(&mut self, schedule: FaultSchedule) {
+        self.schedule = FaultSchedule::new(schedule.faults);
+        self.next_fault = 0;
+    }
+
+    /// What the bench saw: watchdog trip, fault times, skid touchdowns.
+    pub fn safety_log(&self) -> &SafetyLog {
+        &self.safety
+    }
+
+    /// Whether the heartbeat watchdog holds the amplifiers disabled now.
+    pub fn watchdog_tripped(&self) -> bool {
+        self.watchdog_tripped
+    }
+
+    /// The plant inputs after the amplifiers' own logic: e-stop, watchdog, dead amplifiers.
+    fn plant_inputs(&self) -> PlantInputs {
+        let mut inputs = self.written;
+        let cut = self.estop_pressed() || self.watchdog_tripped || !self.enable_line;
+        for i in 0..MAGNETS {
+            inputs.amplifier_enabled[i] = !cut && !self.faults.amplifier_dead[i];
+        }
+        inputs
+    }
+
+    fn estop_pressed(&self) -> bool {
+        self.bench.estop_pressed || self.faults.estop
+    }
+
+    /// Applies the scheduled faults due by the plant's present time.
+    fn apply_due_faults(&mut self) {
+        let now = self.plant.time_s();
+        while let Some(f) = self.schedule.faults.get(self.next_fault).copied() {
+            if f.at_s > now + 1e-12 {
+                break;
+            }
+            self.next_fault += 1;
+            self.safety.first_fault_s.get_or_insert(now);
+            let ch = f.fault.channel();
+            match f.fault {
+                InjectedFault::SensorOpen { .. } => self.faults.open[ch.unwrap_or(0)] = true,
+                InjectedFault::SensorStuck { .. } => {
+                    // Frozen at the next sample's value (set in read_scan).
+                    self.faults.stuck[ch.unwrap_or(0)] = Some(f64::NAN);
+                }
+                InjectedFault::SensorDrift { v_per_s, .. } => {
+                    self.faults.drift[ch.unwrap_or(0)] = Some((now, v_per_s))
+                }
+                InjectedFault::NoiseBurst {
+                    rms_v, duration_s, ..
+                } => self.faults.noise[ch.unwrap_or(0)] = Some((now + duration_s, rms_v)),
+                InjectedFault::AmplifierDead { magnet } => {
+                    self.faults.amplifier_dead[magnet - 1] = true
+                }
+                InjectedFault::CoilOpen { magnet } => {
+                    self.faults.coil_open[magnet - 1] = true;
+                    self.plant.set_coil_open(magnet - 1, true);
+                }
+                InjectedFault::DaqTimeout { duration_s } => {
+                    self.faults.daq_timeout_until_s = now + duration_s
+                }
+                InjectedFault::LoopStall { duration_s } => {
+                    let periods = (duration_s / self.plant.config().period_s).round() as u64;
+                    for _ in 0..periods {
+                        self.step_plant();
+                    }
+                }
+                InjectedFault::EstopPress => self.faults.estop = true,
+                InjectedFault::AmplifierFaultInput => self.faults.amplifier_fault = true,
+            }
+            let inputs = self.plant_inputs();
+            self.plant.set_inputs(&inputs);
+        }
+    }
+
+    /// One control period of the plant, with the watchdog and the skid log.
+    fn step_plant(&mut self) {
+        self.plant.advance();
+        let now = self.plant.time_s();
+        if let Some(w) = self.watchdog_s {
+            if !self.watchdog_tripped && self.enable_line && now - self.last_toggle_s > w + 1e-12 {
+                self.watchdog_tripped = true;
+                self.safety.watchdog_tripped_s.get_or_insert(now);
+                let inputs = self.plant_inputs();
+                self.plant.set_inputs(&inputs);
+            }
+        }
+        for (i, m) in self.plant.truth().magnets.iter().enumerate() {
+            if m.on_skid && !self.on_skid[i] {
+                let v = m.gap_rate_m_s.abs();
+                self.safety.touchdown_speed_m_s[i] = self.safety.touchdown_speed_m_s[i].max(v);
+                self.safety.touchdown_s[i] = Some(now);
+            }
+            self.on_skid[i] = m.on_skid;
+            self.safety.final_gap_m[i] = m.gap_m;
+        }
+    }
+
+    /// Lets the plant run on for `duration_s` with the amplifiers'
+    /// outputs off (zero commands, enable low), as the bench does after the
+    /// daemon has stopped: the bogie settles where physics puts it.
+    pub fn coast(&mut self, duration_s: f64) {
+        self.written = PlantInputs::default();
+        self.enable_line = false;
+        let inputs = self.plant_inputs();
+        self.plant.set_inputs(&inputs);
+        let periods = (duration_s / self.plant.config().period_s).round() as u64;
+        for _ in 0..periods {
+            self.step_plant();
+        }
+    }
+
+    /// The injected sensor faults on one scan's volts (channel order).
+    fn corrupt(&mut self, volts: &mut [f64; CHANNELS]) {
+        let now = self.plant.time_s();
+        for c in 0..CHANNELS {
+            if let Some((t0, rate)) = self.faults.drift[c] {
+                volts[c] = (volts[c] + rate * (now - t0)).clamp(-10.0, 10.0);
+            }
+            if let Some((until, rms)) = self.faults.noise[c] {
+                if now < until {
+                    let n: f64 = StandardNormal.sample(&mut self.fault_rng);
+                    volts[c] = (volts[c] + rms * n).clamp(-10.0, 10.0);
+                }
+            }
+            if let Some(v) = self.faults.stuck[c] {
+                if v.is_nan() {
+                    self.faults.stuck[c] = Some(volts[c]);
+                } else {
+                    volts[c] = v;
+                }
+            }
+            if self.faults.open[c] {
+                volts[c] = -10.0;
+            }
         }
     }
 
@@ -92,33 +275,49 @@ impl SimDaq {
 impl Daq for SimDaq {
     fn read_scan(&mut self, scan: &mut InputScan) -> Result<(), DaqError> {
         if self.scans > 0 {
-            self.plant.advance();
+            self.step_plant();
         }
+        self.apply_due_faults();
         if self.pacing == Pacing::RealTime {
             self.wait_for_scan_time();
         }
         self.scans += 1;
-        let volts = self.sensors.sample(self.plant.truth());
+        let mut volts = self.sensors.sample(self.plant.truth());
+        if self.next_fault > 0 {
+            self.corrupt(&mut volts);
+        }
         SensorChain::place(&volts, &self.index, scan);
         let mut di = 0;
-        self.index.estop.drive(&mut di, self.bench.estop_pressed);
-        self.index
-            .amplifier_fault
-            .drive(&mut di, self.bench.amplifier_fault);
+        self.index.estop.drive(&mut di, self.estop_pressed());
+        self.index.amplifier_fault.drive(
+            &mut di,
+            self.bench.amplifier_fault || self.faults.amplifier_fault,
+        );
         scan.di = di;
+        if self.plant.time_s() < self.faults.daq_timeout_until_s {
+            return Err(DaqError::Timeout { timeout_us: 100 });
+        }
         Ok(())
     }
 
     fn write(&mut self, out: &OutputFrame) -> Result<(), DaqError> {
-        let enabled =
-            self.index.amplifier_enable.is_asserted(out.do_bits) && !self.bench.estop_pressed;
-        let mut inputs = PlantInputs::default();
+        self.enable_line = self.index.amplifier_enable.is_asserted(out.do_bits);
+        let heartbeat = self.index.heartbeat.is_asserted(out.do_bits);
+        if heartbeat != self.heartbeat_level {
+            self.heartbeat_level = heartbeat;
+            self.last_toggle_s = self.plant.time_s();
+        }
+        if !self.enable_line {
+            // The watchdog re-arms only with the enable line low.
+            self.watchdog_tripped = false;
+            self.last_toggle_s = self.plant.time_s();
+        }
         for i in 0..MAGNETS {
             let volts = out.ao_v[self.index.current_command[i]];
             // The amplifier's command input is clipped like the DAQ output.
-            inputs.current_command_a[i] = self.command[i].to_amps(volts.clamp(-10.0, 10.0));
-            inputs.amplifier_enabled[i] = enabled;
+            self.written.current_command_a[i] = self.command[i].to_amps(volts.clamp(-10.0, 10.0));
         }
+        let inputs = self.plant_inputs();
         self.plant.set_inputs(&inputs);
         Ok(())
     }
