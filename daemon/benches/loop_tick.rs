@@ -7,10 +7,8 @@
 //!
 //! Goal: p99.9 < 20 us per tick.
 
-use std::time::Duration;
-
 use maglev_drivers::{Daq, DaqError, InputScan, OutputFrame};
-use maglevd::rt::{self, LoopIo, LoopReport, LoopSetup};
+use maglevd::rt;
 use maglevd::RunOptions;
 
 struct Recording<D: Daq> {
@@ -45,37 +43,6 @@ impl Daq for Replay {
     }
 }
 
-/// Runs the loop with a consumer thread draining the rings.
-fn drive<D: Daq>(daq: &mut D, setup: LoopSetup) -> LoopReport {
-    let (stx, mut srx) = rtrb::RingBuffer::new(16_384);
-    let (etx, mut erx) = rtrb::RingBuffer::new(1024);
-    let (_ctx, crx) = rtrb::RingBuffer::new(16);
-    let drain = std::thread::spawn(move || loop {
-        let mut any = false;
-        while srx.pop().is_ok() {
-            any = true;
-        }
-        while erx.pop().is_ok() {}
-        if !any {
-            if srx.is_abandoned() && srx.is_empty() {
-                break;
-            }
-            std::thread::sleep(Duration::from_micros(200));
-        }
-    });
-    let r = rt::run_loop(
-        daq,
-        setup,
-        LoopIo {
-            samples: stx,
-            events: etx,
-            commands: crx,
-        },
-    );
-    drain.join().expect("drain");
-    r
-}
-
 fn main() {
     let opts = RunOptions::new("six-centralized-flux");
     let prepared = maglevd::prepare(&opts).expect("procedure");
@@ -84,14 +51,14 @@ fn main() {
         inner: sim,
         scans: Vec::with_capacity(100_000),
     };
-    let first = drive(&mut rec, setup);
+    let first = rt::run_loop_unlogged(&mut rec, setup);
     assert!(first.succeeded, "the recorded run must succeed");
     let (_, setup) = maglevd::run::build(&opts, &prepared).expect("build");
     let mut replay = Replay {
         scans: rec.scans,
         next: 0,
     };
-    let r = drive(&mut replay, setup);
+    let r = rt::run_loop_unlogged(&mut replay, setup);
     let us = |ns: u64| ns as f64 * 1e-3;
     let p999 = us(r.tick.quantile(0.999));
     println!(

@@ -42,10 +42,19 @@ enum Cmd {
         /// Abort this many seconds into the run (a drill of the controlled landing).
         #[arg(long)]
         abort_after: Option<f64>,
+        /// A sensor calibration file (calibration/README.md) for the volts -> SI models.
+        #[arg(long)]
+        sensor_calibration: Option<PathBuf>,
+        /// Give the simulated sensors curves of their own (gain, offset, bow), drawn from this seed.
+        #[arg(long)]
+        sim_sensor_errors: Option<u64>,
     },
     /// Validates every file a run of PROCEDURE would use, without running.
     Check {
         procedure: String,
+        /// A sensor calibration file to validate with the rest.
+        #[arg(long)]
+        sensor_calibration: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "sim")]
         backend: Backend,
         #[arg(long)]
@@ -86,6 +95,8 @@ fn main() -> ExitCode {
             paced,
             seed,
             abort_after,
+            sensor_calibration,
+            sim_sensor_errors,
         } => {
             let stop = Arc::new(AtomicBool::new(false));
             for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -100,6 +111,8 @@ fn main() -> ExitCode {
             opts.paced = paced;
             opts.seed = seed;
             opts.abort_after_s = abort_after;
+            opts.sensor_calibration = sensor_calibration;
+            opts.sim_sensor_errors = sim_sensor_errors.map(maglev_sim::SensorErrors::typical);
             match maglevd::run(&opts, Some(stop)) {
                 Ok(report) => {
                     print!("{}", report.summary_text());
@@ -117,12 +130,14 @@ fn main() -> ExitCode {
         }
         Cmd::Check {
             procedure,
+            sensor_calibration,
             backend,
             config,
         } => {
             let mut opts = RunOptions::new(&procedure);
             opts.backend = backend;
             opts.config = config;
+            opts.sensor_calibration = sensor_calibration;
             match maglevd::check(&opts) {
                 Ok(text) => {
                     print!("{text}");

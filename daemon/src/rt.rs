@@ -1414,3 +1414,36 @@ pub fn plant_disturbances(
     }
     d
 }
+
+/// Runs the loop with no logger: a thread drains and discards the samples
+/// and events (benchmarks, and tests that look at the plant instead).
+pub fn run_loop_unlogged<D: Daq>(daq: &mut D, setup: LoopSetup) -> LoopReport {
+    let (stx, mut srx) = rtrb::RingBuffer::new(16_384);
+    let (etx, mut erx) = rtrb::RingBuffer::new(1024);
+    let (_ctx, crx) = rtrb::RingBuffer::new(16);
+    let drain = std::thread::spawn(move || loop {
+        let mut any = false;
+        while srx.pop().is_ok() {
+            any = true;
+        }
+        while erx.pop().is_ok() {}
+        if !any {
+            if srx.is_abandoned() && srx.is_empty() {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_micros(200));
+        }
+    });
+    let report = run_loop(
+        daq,
+        setup,
+        LoopIo {
+            samples: stx,
+            events: etx,
+            commands: crx,
+        },
+    );
+    // The drain thread only pops; it ends when the loop drops its producer.
+    let _ = drain.join();
+    report
+}

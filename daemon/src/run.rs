@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
+use maglev_calibration::sensor_cal::SensorCalibration;
 use maglev_calibration::{sha256_hex, BogieParams, FileError};
 use maglev_controllers::{build_controller, Geometry};
 use maglev_drivers::channel_map::MapMode;
@@ -17,7 +18,7 @@ use maglev_drivers::{ChannelMap, CurrentCommand, Daq, SensorModels};
 use maglev_sim::plant::ContactLog;
 use maglev_sim::{
     BenchInputs, BogieModel, Drive, FaultSchedule, InitialState, Pacing, Plant, PlantConfig,
-    SafetyLog, SensorChain, SensorSet, SimDaq, StaggerLayout,
+    SafetyLog, SensorChain, SensorErrors, SensorSet, SimDaq, StaggerLayout,
 };
 use serde_json::{json, Value};
 
@@ -72,6 +73,11 @@ pub struct RunOptions {
     pub faults: FaultSchedule,
     /// Press the software e-stop this many seconds after the loop starts.
     pub software_estop_after_s: Option<f64>,
+    /// A sensor calibration file: its records replace the nominal volts -> SI
+    /// models of their sensors (preflight checks it and its serials).
+    pub sensor_calibration: Option<PathBuf>,
+    /// Give the simulated sensors curves of their own, off their nominal ones.
+    pub sim_sensor_errors: Option<SensorErrors>,
 }
 
 impl RunOptions {
@@ -87,6 +93,8 @@ impl RunOptions {
             bench: BenchInputs::default(),
             faults: FaultSchedule::default(),
             software_estop_after_s: None,
+            sensor_calibration: None,
+            sim_sensor_errors: None,
         }
     }
 }
@@ -99,6 +107,8 @@ pub struct Prepared {
     pub channel_map: ChannelMap,
     pub procedure: Procedure,
     pub files: Vec<RecordedFile>,
+    /// The volts -> SI models: nominal, or from the sensor calibration file.
+    pub sensor_models: SensorModels,
 }
 
 fn record(role: &str, path: &Path) -> Result<RecordedFile, FileError> {
@@ -177,12 +187,28 @@ pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
     let procedure = Procedure::load(&path, &params, opts.backend == Backend::Sim)?;
     // The controller is built once here to validate it; the run builds its own.
     build_controller(&params, &procedure.gains.value, &procedure.gains.path)?;
-    let files = vec![
+    let mut files = vec![
         record("params", &config.params)?,
         record("channel_map", &config.channel_map)?,
         record("procedure", &procedure.file.path)?,
         record("gains", &procedure.gains.path)?,
     ];
+    let sensor_models = match &opts.sensor_calibration {
+        None => SensorModels::nominal(&params),
+        Some(path) => {
+            let cal = SensorCalibration::load(path)?.value;
+            let serials = map
+                .value
+                .file
+                .analog_inputs
+                .iter()
+                .chain(&map.value.file.analog_outputs)
+                .map(|e| (e.signal.as_str(), e.serial.as_deref()));
+            cal.check_serials(path, serials)?;
+            files.push(record("sensor_calibration", path)?);
+            SensorModels::with_calibration(&params, &cal, path)?
+        }
+    };
     Ok(Prepared {
         config,
         config_file,
@@ -190,6 +216,7 @@ pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
         channel_map: map.value,
         procedure,
         files,
+        sensor_models,
     })
 }
 
@@ -476,7 +503,11 @@ fn sim_daq(opts: &RunOptions, p: &Prepared) -> Result<SimDaq, DaemonError> {
             disturbances,
         },
     );
-    let sensors = SensorChain::new(params, SensorSet::nominal(params), opts.seed);
+    let set = match &opts.sim_sensor_errors {
+        Some(errors) => SensorSet::with_errors(params, errors),
+        None => SensorSet::nominal(params),
+    };
+    let sensors = SensorChain::new(params, set, opts.seed);
     // The loop, not the backend, keeps time: the simulated DAQ runs in lockstep
     // and the loop sleeps to its deadlines when paced.
     let mut daq = SimDaq::new(
@@ -514,7 +545,7 @@ fn loop_setup(opts: &RunOptions, p: &Prepared) -> Result<LoopSetup, DaemonError>
         + 1.0;
     let setup = LoopSetup {
         plan,
-        models: SensorModels::nominal(params),
+        models: p.sensor_models,
         index: p.channel_map.index,
         controller,
         active,

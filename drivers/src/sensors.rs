@@ -6,7 +6,12 @@
 //! wire or a sensor beyond its range sits. A reading outside the band comes
 //! back as [`OutOfBand`], not as a number.
 
-use maglev_calibration::BogieParams;
+use std::path::Path;
+
+use maglev_calibration::sensor_cal::{LinearKind, SensorCalibration};
+use maglev_calibration::{BogieParams, FileError};
+
+use crate::channel_map::{AnalogInput, AnalogOutput};
 
 /// A reading outside its sensor's valid band (open wire, short, beyond range).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -208,6 +213,8 @@ impl GapSensor {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CurrentCommand {
     pub volts_per_a: f64,
+    /// The current the amplifier delivers at a 0 V command.
+    pub offset_a: f64,
     pub limit_v: f64,
 }
 
@@ -215,12 +222,13 @@ impl CurrentCommand {
     pub fn from_params(p: &BogieParams) -> Self {
         Self {
             volts_per_a: 10.0 / p.amplifier.command_full_scale_a,
+            offset_a: 0.0,
             limit_v: 10.0,
         }
     }
 
     pub fn to_volts(&self, current_a: f64) -> f64 {
-        let v = current_a * self.volts_per_a;
+        let v = (current_a - self.offset_a) * self.volts_per_a;
         if v.is_finite() {
             v.clamp(-self.limit_v, self.limit_v)
         } else {
@@ -230,7 +238,7 @@ impl CurrentCommand {
 
     /// The current a command voltage asks for.
     pub fn to_amps(&self, volts: f64) -> f64 {
-        volts / self.volts_per_a
+        self.offset_a + volts / self.volts_per_a
     }
 }
 
@@ -266,5 +274,85 @@ impl SensorModels {
             current_monitor: [monitor; 6],
             current_command: [CurrentCommand::from_params(p); 6],
         }
+    }
+
+    /// The nominal models with every sensor that has a record in `cal`
+    /// replaced by its calibration: a gap sensor's polynomial over its valid
+    /// range (no extrapolation: a reading outside is out of band), a linear
+    /// sensor's offset and gain over its valid range. `origin` names the
+    /// calibration file in errors.
+    pub fn with_calibration(
+        p: &BogieParams,
+        cal: &SensorCalibration,
+        origin: &Path,
+    ) -> Result<Self, FileError> {
+        let mut models = Self::nominal(p);
+        let signal = |field: String, name: &str| {
+            name.parse::<AnalogInput>()
+                .map_err(|why| FileError::new(origin, field, name, why))
+        };
+        for (i, r) in cal.gap.iter().enumerate() {
+            let field = format!("gap[{i}].signal");
+            let AnalogInput::Gap(n) = signal(field.clone(), &r.signal)? else {
+                return Err(FileError::new(
+                    origin,
+                    field,
+                    &r.signal,
+                    "a gap record is for a gap_N signal",
+                ));
+            };
+            let mut coeffs_m = [0.0; MAX_POLY_COEFFS];
+            if r.coefficients_m.len() > MAX_POLY_COEFFS {
+                return Err(FileError::new(
+                    origin,
+                    format!("gap[{i}].coefficients_m"),
+                    r.coefficients_m.len(),
+                    "has more coefficients than a gap sensor model carries (6)",
+                ));
+            }
+            coeffs_m[..r.coefficients_m.len()].copy_from_slice(&r.coefficients_m);
+            models.gap[n - 1] = GapSensor {
+                coeffs_m,
+                band_v: r.valid_v,
+            };
+        }
+        for (i, r) in cal.linear.iter().enumerate() {
+            let field = format!("linear[{i}].signal");
+            let model = LinearSensor {
+                offset_si: r.offset_si,
+                gain_si_per_v: r.gain_si_per_v,
+                band_v: r.valid_v,
+            };
+            match (r.kind, signal(field.clone(), &r.signal)) {
+                (LinearKind::Hall, Ok(AnalogInput::Hall(n))) => models.hall[n - 1] = model,
+                (LinearKind::Accelerometer, Ok(AnalogInput::Accel(n))) => {
+                    models.accel[n - 1] = model
+                }
+                (LinearKind::Laser, Ok(AnalogInput::Lateral(n))) => models.lateral[n - 1] = model,
+                (LinearKind::CurrentMonitor, Ok(AnalogInput::CurrentMonitor(n))) => {
+                    models.current_monitor[n - 1] = model
+                }
+                (LinearKind::CurrentCommand, _) => {
+                    let AnalogOutput::CurrentCommand(n) = r
+                        .signal
+                        .parse::<AnalogOutput>()
+                        .map_err(|why| FileError::new(origin, field, &r.signal, why))?;
+                    models.current_command[n - 1] = CurrentCommand {
+                        volts_per_a: 1.0 / r.gain_si_per_v,
+                        offset_a: r.offset_si,
+                        limit_v: models.current_command[n - 1].limit_v,
+                    };
+                }
+                (kind, _) => {
+                    return Err(FileError::new(
+                        origin,
+                        field,
+                        &r.signal,
+                        format!("is not a {kind:?} signal"),
+                    ))
+                }
+            }
+        }
+        Ok(models)
     }
 }

@@ -226,6 +226,7 @@ fn current_command_clamps_to_plus_minus_10_v() {
 fn non_finite_current_command_is_zero_volts() {
     let c = CurrentCommand {
         volts_per_a: 0.25,
+        offset_a: 0.0,
         limit_v: 10.0,
     };
     assert_eq!(c.to_volts(f64::NAN), 0.0);

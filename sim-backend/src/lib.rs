@@ -17,5 +17,5 @@ pub use disturbance::Disturbances;
 pub use faults::{FaultSchedule, InjectedFault, SafetyLog, ScheduledFault, SensorKind};
 pub use model::{BogieModel, Coords, StaggerLayout, MAGNETS};
 pub use plant::{Drive, InitialState, MagnetTruth, Plant, PlantConfig, PlantInputs, Truth};
-pub use sensors::{SensorChain, SensorSet};
+pub use sensors::{SensorChain, SensorErrors, SensorSet};
 pub use sim_daq::{BenchInputs, Pacing, SimDaq};

@@ -7,7 +7,7 @@
 use maglev_calibration::BogieParams;
 use maglev_drivers::sensors::Quantizer;
 use maglev_drivers::{AdcRange, InputScan, SignalIndex};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
@@ -15,11 +15,10 @@ use crate::butterworth::{Butterworth, FilterBank};
 use crate::model::MAGNETS;
 use crate::plant::Truth;
 
-/// A sensor's true response: volts = offset + gain * quantity.
+/// A sensor's true response: `volts = sum c[k] q^k` (k = 0..3) in its quantity q.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorCurve {
-    pub volts_at_zero: f64,
-    pub volts_per_si: f64,
+    pub coefficients_v: [f64; 4],
 }
 
 impl SensorCurve {
@@ -27,13 +26,44 @@ impl SensorCurve {
     pub fn spanning(range_si: [f64; 2], output_v: [f64; 2]) -> Self {
         let gain = (output_v[1] - output_v[0]) / (range_si[1] - range_si[0]);
         Self {
-            volts_at_zero: output_v[0] - gain * range_si[0],
-            volts_per_si: gain,
+            coefficients_v: [output_v[0] - gain * range_si[0], gain, 0.0, 0.0],
+        }
+    }
+
+    /// This curve with a gain error (fraction), an offset (V), and a bow of
+    /// `bow_v` volts at the middle of `range_si` that vanishes at its ends
+    /// (`bow_v * 4 x (1 - x)`, x the position in the range): the shape of an
+    /// eddy-current probe's nonlinearity.
+    pub fn with_errors(
+        &self,
+        range_si: [f64; 2],
+        gain_error: f64,
+        offset_v: f64,
+        bow_v: f64,
+    ) -> Self {
+        let [c0, c1, _, _] = self.coefficients_v;
+        let (lo, span) = (range_si[0], range_si[1] - range_si[0]);
+        // 4 x (1 - x) with x = (q - lo) / span, expanded in q.
+        let k = 4.0 * bow_v / (span * span);
+        let bow = [-k * lo * (lo + span), k * (2.0 * lo + span), -k];
+        Self {
+            coefficients_v: [
+                c0 * (1.0 + gain_error) + offset_v + bow[0],
+                c1 * (1.0 + gain_error) + bow[1],
+                bow[2],
+                0.0,
+            ],
         }
     }
 
     pub fn volts(&self, si: f64) -> f64 {
-        self.volts_at_zero + self.volts_per_si * si
+        let [c0, c1, c2, c3] = self.coefficients_v;
+        c0 + si * (c1 + si * (c2 + si * c3))
+    }
+
+    /// dV/dq at q = 0 (for scaling noise from SI to volts).
+    fn gain_v_per_si(&self) -> f64 {
+        self.coefficients_v[1]
     }
 }
 
@@ -82,22 +112,83 @@ impl SensorSet {
         let mut noise = [0.0; CHANNELS];
         for i in 0..MAGNETS {
             curve[GAP + i] = gap;
-            noise[GAP + i] = s.gap_sensor.noise_rms_m * gap.volts_per_si.abs();
+            noise[GAP + i] = s.gap_sensor.noise_rms_m * gap.gain_v_per_si().abs();
             curve[HALL + i] = hall;
-            noise[HALL + i] = s.hall_sensor.noise_rms_t * hall.volts_per_si.abs();
+            noise[HALL + i] = s.hall_sensor.noise_rms_t * hall.gain_v_per_si().abs();
             curve[ACCEL + i] = accel;
-            noise[ACCEL + i] = s.accelerometer.noise_rms_m_s2 * accel.volts_per_si.abs();
+            noise[ACCEL + i] = s.accelerometer.noise_rms_m_s2 * accel.gain_v_per_si().abs();
             curve[MONITOR + i] = monitor;
         }
         for j in 0..2 {
             curve[LATERAL + j] = lateral;
-            noise[LATERAL + j] = s.lateral_sensor.noise_rms_m * lateral.volts_per_si.abs();
+            noise[LATERAL + j] = s.lateral_sensor.noise_rms_m * lateral.gain_v_per_si().abs();
         }
         Self {
             curve,
             noise_rms_v: noise,
             lateral_x_m: [s.lateral_sensor.x_m[0], s.lateral_sensor.x_m[1]],
         }
+    }
+}
+
+/// How far the simulated sensors stray from their nominal curves: each one
+/// draws its own gain error, offset and (gap sensors) bow, uniformly within
+/// these bounds, from a seed of its own. Like the lab's sensors, they differ
+/// from the data sheet, so a run with the nominal calibration is measurably off.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorErrors {
+    pub seed: u64,
+    /// Largest gain error (fraction).
+    pub gain_error: f64,
+    /// Largest offset, V.
+    pub offset_v: f64,
+    /// Largest bow of a gap sensor's curve at mid-range, V.
+    pub gap_bow_v: f64,
+}
+
+impl SensorErrors {
+    /// Typical of the lab's sensors: 2 % gain, 50 mV offset, a 150 mV bow
+    /// (0.375 mm at mid-range) on the eddy-current probes.
+    pub fn typical(seed: u64) -> Self {
+        Self {
+            seed,
+            gain_error: 0.02,
+            offset_v: 0.05,
+            gap_bow_v: 0.15,
+        }
+    }
+}
+
+impl SensorSet {
+    /// The parameter file's sensors, each with errors of its own.
+    pub fn with_errors(p: &BogieParams, errors: &SensorErrors) -> Self {
+        let mut set = Self::nominal(p);
+        let mut rng = Pcg64Mcg::seed_from_u64(errors.seed);
+        let mut draw = |bound: f64| bound * (2.0 * rng.gen::<f64>() - 1.0);
+        let s = &p.sensors;
+        let fs = p.amplifier.monitor_full_scale_a;
+        for c in 0..CHANNELS {
+            let (range, bow) = match c {
+                _ if c < LATERAL => (s.gap_sensor.range_m, errors.gap_bow_v),
+                _ if c < HALL => (s.lateral_sensor.range_m, 0.0),
+                _ if c < ACCEL => (s.hall_sensor.range_t, 0.0),
+                _ if c < MONITOR => (s.accelerometer.range_m_s2, 0.0),
+                _ => ([-fs, fs], 0.0),
+            };
+            let (gain_error, offset_v, bow_v) = (
+                draw(errors.gain_error),
+                draw(errors.offset_v),
+                draw(bow).abs(),
+            );
+            set.curve[c] = set.curve[c].with_errors(range, gain_error, offset_v, bow_v);
+        }
+        set
+    }
+
+    /// Gap sensor i's output (V) at `gap_m`, as a static sweep against gauge
+    /// blocks would read it (before noise and the ADC).
+    pub fn gap_volts(&self, i: usize, gap_m: f64) -> f64 {
+        self.curve[GAP + i].volts(gap_m)
     }
 }
 
