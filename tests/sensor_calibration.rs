@@ -8,7 +8,9 @@
 use std::path::Path;
 
 use maglev_calibration::fit::{fit_polynomial, FitLimits, SweepPoint};
-use maglev_calibration::sensor_cal::{polynomial, CalibrationLimits, GapRecord, SensorCalibration};
+use maglev_calibration::sensor_cal::{
+    polynomial, CalibrationLimits, GapRecord, RecordHeader, SensorCalibration,
+};
 use maglev_calibration::BogieParams;
 use maglev_drivers::{Daq, DaqError, InputScan, OutputFrame};
 use maglev_sim::{SensorErrors, SensorSet, SimDaq};
@@ -56,19 +58,15 @@ fn calibrate(p: &BogieParams, set: &SensorSet, i: usize) -> GapRecord {
         },
     )
     .expect("fit");
-    let mut r = GapRecord {
-        signal: format!("gap_{}", i + 1),
-        serial: format!("EC-{:03}", i + 1),
-        date: "2026-12-14".into(),
-        method: "simulated static sweep, 47 gauge blocks 1 to 24 mm".into(),
-        valid_v: fit.valid_v,
-        coefficients_m: fit.coefficients,
-        residual_rms_m: fit.residual_rms_si,
-        residual_max_m: fit.residual_max_si,
-        checksum: String::new(),
-    };
-    r.seal();
-    r
+    GapRecord::from_fit(
+        RecordHeader {
+            signal: format!("gap_{}", i + 1),
+            serial: format!("EC-{:03}", i + 1),
+            date: "2026-12-14".into(),
+            method: "simulated static sweep, 47 gauge blocks 1 to 24 mm".into(),
+        },
+        &fit,
+    )
 }
 
 fn calibration(p: &BogieParams, set: &SensorSet) -> SensorCalibration {

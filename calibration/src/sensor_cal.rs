@@ -134,7 +134,33 @@ pub fn record_checksum<T: Serialize + Clone>(record: &T, clear: impl Fn(&mut T))
     format!("sha256:{}", sha256_hex(text.as_bytes()))
 }
 
+/// Who, what and when of a calibration record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordHeader {
+    pub signal: String,
+    pub serial: String,
+    pub date: String,
+    pub method: String,
+}
+
 impl GapRecord {
+    /// The sealed record of a fitted gap polynomial.
+    pub fn from_fit(h: RecordHeader, fit: &crate::fit::Fit) -> Self {
+        let mut r = Self {
+            signal: h.signal,
+            serial: h.serial,
+            date: h.date,
+            method: h.method,
+            valid_v: fit.valid_v,
+            coefficients_m: fit.coefficients.clone(),
+            residual_rms_m: fit.residual_rms_si,
+            residual_max_m: fit.residual_max_si,
+            checksum: String::new(),
+        };
+        r.seal();
+        r
+    }
+
     /// The checksum this record's content calls for.
     pub fn expected_checksum(&self) -> String {
         record_checksum(self, |r| r.checksum.clear())
@@ -147,6 +173,25 @@ impl GapRecord {
 }
 
 impl LinearRecord {
+    /// The sealed record of a fitted offset and gain.
+    pub fn from_fit(h: RecordHeader, kind: LinearKind, fit: &crate::fit::Fit) -> Self {
+        let mut r = Self {
+            signal: h.signal,
+            serial: h.serial,
+            kind,
+            date: h.date,
+            method: h.method,
+            valid_v: fit.valid_v,
+            offset_si: fit.coefficients[0],
+            gain_si_per_v: fit.coefficients.get(1).copied().unwrap_or(0.0),
+            residual_rms_si: fit.residual_rms_si,
+            residual_max_si: fit.residual_max_si,
+            checksum: String::new(),
+        };
+        r.seal();
+        r
+    }
+
     pub fn expected_checksum(&self) -> String {
         record_checksum(self, |r| r.checksum.clear())
     }

@@ -10,7 +10,8 @@ use maglev_calibration::fit::{
     fit_linear, fit_polynomial, parse_sweep_csv, FitError, FitLimits, SweepPoint,
 };
 use maglev_calibration::sensor_cal::{
-    polynomial, CalibrationLimits, GapRecord, LinearKind, LinearRecord, SensorCalibration,
+    polynomial, CalibrationLimits, GapRecord, LinearKind, LinearRecord, RecordHeader,
+    SensorCalibration,
 };
 
 /// A sensor's true (nonlinear) response: gap -> volts, as an eddy-current probe bends at its ends.
@@ -62,19 +63,15 @@ fn limits() -> CalibrationLimits {
 }
 
 fn record_from(fit: &maglev_calibration::fit::Fit) -> GapRecord {
-    let mut r = GapRecord {
-        signal: "gap_1".into(),
-        serial: "EC-001".into(),
-        date: "2026-12-14".into(),
-        method: "static sweep, gauge blocks 1 to 24 mm".into(),
-        valid_v: fit.valid_v,
-        coefficients_m: fit.coefficients.clone(),
-        residual_rms_m: fit.residual_rms_si,
-        residual_max_m: fit.residual_max_si,
-        checksum: String::new(),
-    };
-    r.seal();
-    r
+    GapRecord::from_fit(
+        RecordHeader {
+            signal: "gap_1".into(),
+            serial: "EC-001".into(),
+            date: "2026-12-14".into(),
+            method: "static sweep, gauge blocks 1 to 24 mm".into(),
+        },
+        fit,
+    )
 }
 
 #[test]

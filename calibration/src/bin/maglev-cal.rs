@@ -12,7 +12,9 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use clap::{Parser, Subcommand, ValueEnum};
 use maglev_calibration::fit::{fit_linear, fit_polynomial, parse_sweep_csv, FitLimits};
-use maglev_calibration::sensor_cal::{GapRecord, LinearKind, LinearRecord, SensorCalibration};
+use maglev_calibration::sensor_cal::{
+    GapRecord, LinearKind, LinearRecord, RecordHeader, SensorCalibration,
+};
 
 #[derive(Parser)]
 #[command(
@@ -132,7 +134,12 @@ fn run(cli: Cli) -> Result<(), String> {
                 .map_err(|e| format!("{}: cannot read: {e}", sweep.display()))?;
             let points = parse_sweep_csv(&text)
                 .map_err(|(line, why)| format!("{}: line {line}: {why}", sweep.display()))?;
-            let date = date.unwrap_or_else(today_utc);
+            let header = RecordHeader {
+                signal,
+                serial,
+                date: date.unwrap_or_else(today_utc),
+                method,
+            };
             let refuse =
                 |e: maglev_calibration::fit::FitError| format!("{}: refused: {e}", sweep.display());
             let record = match kind.linear() {
@@ -147,18 +154,7 @@ fn run(cli: Cli) -> Result<(), String> {
                         "order {} by BIC {:?}; residuals rms {:.2e} m, max {:.2e} m over {:.3}..{:.3} V",
                         fit.order, fit.bic_by_order, fit.residual_rms_si, fit.residual_max_si, fit.valid_v[0], fit.valid_v[1]
                     );
-                    let mut r = GapRecord {
-                        signal,
-                        serial,
-                        date,
-                        method,
-                        valid_v: fit.valid_v,
-                        coefficients_m: fit.coefficients,
-                        residual_rms_m: fit.residual_rms_si,
-                        residual_max_m: fit.residual_max_si,
-                        checksum: String::new(),
-                    };
-                    r.seal();
+                    let r = GapRecord::from_fit(header, &fit);
                     toml::to_string(&SensorCalibrationRecords {
                         gap: vec![r],
                         linear: vec![],
@@ -183,20 +179,7 @@ fn run(cli: Cli) -> Result<(), String> {
                         "residuals rms {:.3e}, max {:.3e} (SI)",
                         fit.residual_rms_si, fit.residual_max_si
                     );
-                    let mut r = LinearRecord {
-                        signal,
-                        serial,
-                        kind,
-                        date,
-                        method,
-                        valid_v: fit.valid_v,
-                        offset_si: fit.coefficients[0],
-                        gain_si_per_v: fit.coefficients[1],
-                        residual_rms_si: fit.residual_rms_si,
-                        residual_max_si: fit.residual_max_si,
-                        checksum: String::new(),
-                    };
-                    r.seal();
+                    let r = LinearRecord::from_fit(header, kind, &fit);
                     toml::to_string(&SensorCalibrationRecords {
                         gap: vec![],
                         linear: vec![r],
