@@ -5,6 +5,7 @@
 //! per tick to an MCAP logger on another thread ([`logger`]). [`run`] ties
 //! it together for the CLI and the end-to-end tests.
 
+pub mod api;
 pub mod config;
 pub mod histogram;
 pub mod interlock;
@@ -18,5 +19,6 @@ pub mod sample;
 pub use interlock::{Fault, Reaction};
 pub use procedure::{Procedure, StageKind};
 pub use run::{
-    check, execute, prepare, procedures, run, Backend, DaemonError, RunOptions, RunReport,
+    check, execute, prepare, procedures, run, run_controlled, Backend, DaemonError, RunControl,
+    RunOptions, RunReport,
 };

@@ -75,6 +75,37 @@ enum Cmd {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Serves the operator API (newline-delimited JSON) on a Unix socket;
+    /// runs the simulated bogie, paced, one procedure at a time.
+    Serve {
+        /// Default: $XDG_RUNTIME_DIR/maglevd.sock, or /tmp/maglevd-$UID.sock.
+        #[arg(long)]
+        socket: Option<PathBuf>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Where the runs' MCAP logs go (default: the config's log.dir).
+        #[arg(long)]
+        log_dir: Option<PathBuf>,
+        /// Run the simulated bogie in lockstep (virtual time) instead of paced.
+        #[arg(long)]
+        lockstep: bool,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Sends requests to `maglevd serve` on one connection and prints each
+    /// reply line; exits 0 if every reply is ok, 1 at the first refusal, 2
+    /// when the server cannot be reached.
+    Ctl {
+        #[arg(long)]
+        socket: Option<PathBuf>,
+        /// Seconds to wait for each reply.
+        #[arg(long, default_value_t = 30.0)]
+        timeout: f64,
+        /// JSON requests (`{"v":1,"req":"start","procedure":"six-decentralized"}`)
+        /// or bare names of requests without arguments (`status`, `take_control`).
+        #[arg(required = true)]
+        requests: Vec<String>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -161,6 +192,66 @@ fn main() -> ExitCode {
                 }
                 Err(e) => {
                     eprintln!("maglevd: {e}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Cmd::Serve {
+            socket,
+            config,
+            log_dir,
+            lockstep,
+            seed,
+        } => {
+            let stop = Arc::new(AtomicBool::new(false));
+            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
+                    tracing::warn!("cannot watch signal {sig}: {e}");
+                }
+            }
+            let opts = maglevd::api::ServeOptions {
+                socket: socket.unwrap_or_else(maglevd::api::default_socket_path),
+                config,
+                log_dir,
+                lockstep,
+                seed,
+            };
+            let path = opts.socket.clone();
+            match maglevd::api::serve(opts, stop) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("maglevd: cannot serve on {}: {e}", path.display());
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Cmd::Ctl {
+            socket,
+            timeout,
+            requests,
+        } => {
+            let socket = socket.unwrap_or_else(maglevd::api::default_socket_path);
+            let timeout = std::time::Duration::from_secs_f64(timeout.clamp(0.001, 86_400.0));
+            match maglevd::api::client::send(&socket, &requests, timeout, true) {
+                Ok(replies) => {
+                    for r in &replies {
+                        println!("{r}");
+                    }
+                    let all_ok = replies.len() == requests.len()
+                        && replies.iter().all(|r| {
+                            serde_json::from_str::<serde_json::Value>(r)
+                                .ok()
+                                .and_then(|v| v.get("ok").and_then(|b| b.as_bool()))
+                                == Some(true)
+                        });
+                    if all_ok {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::from(1)
+                    }
+                }
+                Err(e) => {
+                    eprintln!("maglevd ctl: {e}");
                     ExitCode::from(2)
                 }
             }

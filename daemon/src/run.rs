@@ -428,6 +428,53 @@ fn stage_summaries(l: &LoopReport, active: &[bool; MAGNETS], period_s: f64) -> V
         .collect()
 }
 
+/// Requests from another thread (the API server) to a run in progress,
+/// relayed by the run's supervising thread into the loop's command ring.
+#[derive(Debug, Default)]
+pub struct RunControl {
+    abort: AtomicBool,
+    estop: AtomicBool,
+    acknowledge: AtomicBool,
+}
+
+impl RunControl {
+    /// Abort the procedure: a controlled landing ([`Command::Abort`]).
+    pub fn abort(&self) {
+        self.abort.store(true, Ordering::SeqCst);
+    }
+    /// The software e-stop ([`Command::EStop`]): safe-off at once.
+    pub fn estop(&self) {
+        self.estop.store(true, Ordering::SeqCst);
+    }
+    /// The operator's acknowledgement ([`Command::Acknowledge`]).
+    pub fn acknowledge(&self) {
+        self.acknowledge.store(true, Ordering::SeqCst);
+    }
+    /// The commands asked for since the last call, each once.
+    fn take(&self) -> impl Iterator<Item = Command> {
+        [
+            (self.estop.swap(false, Ordering::SeqCst), Command::EStop),
+            (self.abort.swap(false, Ordering::SeqCst), Command::Abort),
+            (
+                self.acknowledge.swap(false, Ordering::SeqCst),
+                Command::Acknowledge,
+            ),
+        ]
+        .into_iter()
+        .filter_map(|(asked, c)| asked.then_some(c))
+    }
+}
+
+/// Runs one procedure to its end with a [`RunControl`] for abort, e-stop
+/// and acknowledgement from other threads (`maglevd serve`).
+pub fn run_controlled(
+    opts: &RunOptions,
+    control: Arc<RunControl>,
+) -> Result<RunReport, DaemonError> {
+    let prepared = prepare(opts)?;
+    execute_controlled(opts, prepared, None, Some(control))
+}
+
 /// Runs one procedure to its end. `stop`: a flag (set by SIGINT/SIGTERM)
 /// that aborts the run into a controlled landing.
 pub fn run(opts: &RunOptions, stop: Option<Arc<AtomicBool>>) -> Result<RunReport, DaemonError> {
@@ -577,20 +624,30 @@ pub fn execute(
     p: Prepared,
     stop: Option<Arc<AtomicBool>>,
 ) -> Result<RunReport, DaemonError> {
+    execute_controlled(opts, p, stop, None)
+}
+
+/// [`execute`] with a [`RunControl`] as well as the stop flag.
+pub fn execute_controlled(
+    opts: &RunOptions,
+    p: Prepared,
+    stop: Option<Arc<AtomicBool>>,
+    control: Option<Arc<RunControl>>,
+) -> Result<RunReport, DaemonError> {
     let setup = loop_setup(opts, &p)?;
     match opts.backend {
         Backend::Sim => {
             let daq = sim_daq(opts, &p)?;
             // After the loop, the bench runs on 0.5 s with the outputs off:
             // the bogie's end state (on its skids or not) is in the report.
-            execute_on(opts, p, daq, setup, stop, |d: &mut SimDaq| {
+            execute_on(opts, p, daq, setup, stop, control, |d: &mut SimDaq| {
                 d.coast(0.5);
                 Some((*d.safety_log(), *d.plant().contacts()))
             })
         }
         Backend::Comedi => {
             let daq = comedi_daq(&p)?;
-            execute_on(opts, p, daq, setup, stop, |_: &mut ComediDaq| None)
+            execute_on(opts, p, daq, setup, stop, control, |_: &mut ComediDaq| None)
         }
     }
 }
@@ -601,6 +658,7 @@ fn execute_on<D: Daq + Send + 'static>(
     mut daq: D,
     setup: LoopSetup,
     stop: Option<Arc<AtomicBool>>,
+    control: Option<Arc<RunControl>>,
     probe: fn(&mut D) -> Option<(SafetyLog, ContactLog)>,
 ) -> Result<RunReport, DaemonError> {
     let params = &p.params;
@@ -703,6 +761,14 @@ fn execute_on<D: Daq + Send + 'static>(
             if flag.load(Ordering::Relaxed) && !abort_sent {
                 tracing::warn!("signal received: aborting the procedure, landing");
                 abort_sent = command_tx.push(Command::Abort).is_ok();
+            }
+        }
+        if let Some(control) = &control {
+            for cmd in control.take() {
+                tracing::warn!(?cmd, "operator command");
+                if command_tx.push(cmd).is_err() {
+                    tracing::error!(?cmd, "the command ring is full: command lost");
+                }
             }
         }
         std::thread::sleep(Duration::from_millis(2));

@@ -1,0 +1,241 @@
+//! The wire format: one JSON object per line, `"v": 1`, `"req"` naming the
+//! request; replies carry `"v"`, `"ok"` and, when `ok` is false, `"error"`.
+//! A request's `"id"` (any JSON value) is echoed in its reply.
+
+use std::io::{self, BufRead};
+
+use serde_json::{json, Map, Value};
+
+/// The protocol version every request and reply carries as `"v"`.
+pub const VERSION: u64 = 1;
+
+/// The longest request line accepted (bytes, without the newline); longer
+/// lines are discarded up to their newline and answered with an error.
+pub const MAX_LINE_BYTES: usize = 64 * 1024;
+
+/// The requests' names, as `"req"` spells them.
+pub const REQUESTS: [&str; 9] = [
+    "status",
+    "procedures",
+    "take_control",
+    "release_control",
+    "start",
+    "abort",
+    "estop",
+    "acknowledge",
+    "subscribe_telemetry",
+];
+
+/// A parsed request.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Request {
+    Status,
+    Procedures,
+    TakeControl,
+    ReleaseControl,
+    Start { procedure: String },
+    Abort,
+    EStop,
+    Acknowledge,
+    SubscribeTelemetry { rate_hz: f64 },
+}
+
+/// A request line parsed: the request, or the error to reply; the `id` to echo either way.
+pub fn parse_request(line: &[u8]) -> (Option<Value>, Result<Request, String>) {
+    let value: Value = match serde_json::from_slice(line) {
+        Ok(v) => v,
+        Err(e) => return (None, Err(format!("malformed JSON: {e}"))),
+    };
+    let Value::Object(obj) = value else {
+        return (None, Err("a request is a JSON object".into()));
+    };
+    let id = obj.get("id").cloned();
+    (id, request_of(&obj))
+}
+
+fn request_of(obj: &Map<String, Value>) -> Result<Request, String> {
+    match obj.get("v") {
+        Some(v) if v.as_u64() == Some(VERSION) => {}
+        Some(v) => {
+            return Err(format!(
+                "unsupported protocol version {v} (this is v {VERSION})"
+            ))
+        }
+        None => return Err(format!("missing \"v\" (the protocol version, {VERSION})")),
+    }
+    let req = match obj.get("req") {
+        Some(Value::String(s)) => s.as_str(),
+        Some(_) => return Err("\"req\" must be a string".into()),
+        None => return Err(format!("missing \"req\" (one of {})", REQUESTS.join(", "))),
+    };
+    Ok(match req {
+        "status" => Request::Status,
+        "procedures" => Request::Procedures,
+        "take_control" => Request::TakeControl,
+        "release_control" => Request::ReleaseControl,
+        "start" => match obj.get("procedure") {
+            Some(Value::String(p)) if !p.is_empty() => Request::Start {
+                procedure: p.clone(),
+            },
+            _ => return Err("start needs \"procedure\": a procedure name (see procedures)".into()),
+        },
+        "abort" => Request::Abort,
+        "estop" => Request::EStop,
+        "acknowledge" => Request::Acknowledge,
+        "subscribe_telemetry" => {
+            let rate_hz = obj.get("rate_hz").and_then(Value::as_f64).unwrap_or(50.0);
+            if !(rate_hz > 0.0 && rate_hz <= 1000.0) {
+                return Err(format!("rate_hz must be in (0, 1000], not {rate_hz}"));
+            }
+            Request::SubscribeTelemetry { rate_hz }
+        }
+        other => {
+            return Err(format!(
+                "unknown request `{other}` (one of {})",
+                REQUESTS.join(", ")
+            ))
+        }
+    })
+}
+
+/// A successful reply: `fields` (an object) with `v`, `ok: true` and the id.
+pub fn ok_reply(id: Option<Value>, fields: Value) -> Value {
+    let mut obj = match fields {
+        Value::Object(m) => m,
+        Value::Null => Map::new(),
+        other => {
+            let mut m = Map::new();
+            m.insert("result".into(), other);
+            m
+        }
+    };
+    obj.insert("v".into(), json!(VERSION));
+    obj.insert("ok".into(), json!(true));
+    if let Some(id) = id {
+        obj.insert("id".into(), id);
+    }
+    Value::Object(obj)
+}
+
+/// A refusal: `v`, `ok: false`, `error` and the id.
+pub fn error_reply(id: Option<Value>, error: impl Into<String>) -> Value {
+    let mut obj = Map::new();
+    obj.insert("v".into(), json!(VERSION));
+    obj.insert("ok".into(), json!(false));
+    obj.insert("error".into(), json!(error.into()));
+    if let Some(id) = id {
+        obj.insert("id".into(), id);
+    }
+    Value::Object(obj)
+}
+
+/// What [`read_line_bounded`] read.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Line {
+    /// A line (in the buffer, without its newline; a last line without one counts).
+    Line,
+    /// A line longer than the limit, discarded up to its newline.
+    TooLong,
+    /// The end of the stream.
+    Eof,
+}
+
+/// Reads one line into `buf` (cleared first), keeping at most `max` bytes:
+/// a longer line is consumed and discarded up to its newline, never buffered.
+pub fn read_line_bounded<R: BufRead>(r: &mut R, buf: &mut Vec<u8>, max: usize) -> io::Result<Line> {
+    buf.clear();
+    let mut overflow = false;
+    let mut any = false;
+    loop {
+        let avail = match r.fill_buf() {
+            Ok(a) => a,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(e),
+        };
+        if avail.is_empty() {
+            return Ok(if overflow {
+                Line::TooLong
+            } else if any {
+                Line::Line
+            } else {
+                Line::Eof
+            });
+        }
+        any = true;
+        let (chunk, done, used) = match avail.iter().position(|&b| b == b'\n') {
+            Some(i) => (&avail[..i], true, i + 1),
+            None => (avail, false, avail.len()),
+        };
+        if !overflow {
+            if buf.len() + chunk.len() > max {
+                overflow = true;
+                buf.clear();
+            } else {
+                buf.extend_from_slice(chunk);
+            }
+        }
+        r.consume(used);
+        if done {
+            return Ok(if overflow { Line::TooLong } else { Line::Line });
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn requests_parse_and_refusals_name_the_problem() {
+        let (id, r) =
+            parse_request(br#"{"v":1,"req":"start","procedure":"six-decentralized","id":7}"#);
+        assert_eq!(id, Some(json!(7)));
+        assert_eq!(
+            r,
+            Ok(Request::Start {
+                procedure: "six-decentralized".into()
+            })
+        );
+        assert_eq!(
+            parse_request(br#"{"v":1,"req":"status"}"#).1,
+            Ok(Request::Status)
+        );
+        assert!(parse_request(b"garbage")
+            .1
+            .unwrap_err()
+            .contains("malformed"));
+        assert!(parse_request(br#"{"req":"status"}"#)
+            .1
+            .unwrap_err()
+            .contains("\"v\""));
+        assert!(parse_request(br#"{"v":2,"req":"status"}"#)
+            .1
+            .unwrap_err()
+            .contains("version"));
+        assert!(parse_request(br#"{"v":1,"req":"fly"}"#)
+            .1
+            .unwrap_err()
+            .contains("unknown"));
+        assert!(parse_request(br#"{"v":1,"req":"start"}"#).1.is_err());
+        assert!(parse_request(br#"[1]"#).1.is_err());
+    }
+
+    #[test]
+    fn long_lines_are_discarded_not_buffered() {
+        let mut input = vec![b'x'; 100];
+        input.push(b'\n');
+        input.extend_from_slice(b"ok\nlast");
+        let mut r = io::BufReader::with_capacity(8, &input[..]);
+        let mut buf = Vec::new();
+        assert_eq!(
+            read_line_bounded(&mut r, &mut buf, 10).unwrap(),
+            Line::TooLong
+        );
+        assert!(buf.is_empty());
+        assert_eq!(read_line_bounded(&mut r, &mut buf, 10).unwrap(), Line::Line);
+        assert_eq!(buf, b"ok");
+        assert_eq!(read_line_bounded(&mut r, &mut buf, 10).unwrap(), Line::Line);
+        assert_eq!(buf, b"last");
+        assert_eq!(read_line_bounded(&mut r, &mut buf, 10).unwrap(), Line::Eof);
+    }
+}

@@ -1,0 +1,321 @@
+//! `maglevd serve` and its protocol, driven over a Unix socket in a tempdir:
+//! status, roles (observers refused, one operator at a time), garbage and
+//! oversized lines, the e-stop latch, and a start then abort that lands.
+//! Runs are paced (the default) on a config that tolerates overruns, since a
+//! shared test machine is no real-time host; timeouts are generous.
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::{json, Value};
+
+struct Server {
+    child: Child,
+    socket: PathBuf,
+    dir: tempfile::TempDir,
+}
+
+impl Server {
+    fn start(extra: &[&str]) -> Server {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("maglevd.toml");
+        let calibration = Path::new(env!("CARGO_MANIFEST_DIR")).join("../calibration");
+        let config = std::fs::read_to_string(&shipped)
+            .expect("shipped config")
+            .replace("\"../calibration", &format!("\"{}", calibration.display()))
+            .replace(
+                "max_consecutive_overruns = 10",
+                "max_consecutive_overruns = 1000000000",
+            );
+        let config_path = dir.path().join("maglevd.toml");
+        std::fs::write(&config_path, config).expect("config");
+        let socket = dir.path().join("run").join("maglevd.sock");
+        let child = Command::new(env!("CARGO_BIN_EXE_maglevd"))
+            .arg("serve")
+            .arg("--socket")
+            .arg(&socket)
+            .arg("--config")
+            .arg(&config_path)
+            .arg("--log-dir")
+            .arg(dir.path())
+            .args(extra)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("maglevd serve starts");
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while UnixStream::connect(&socket).is_err() {
+            assert!(Instant::now() < deadline, "the server never listened");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Server { child, socket, dir }
+    }
+
+    fn client(&self) -> Client {
+        let s = UnixStream::connect(&self.socket).expect("connect");
+        s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+        Client {
+            out: s.try_clone().unwrap(),
+            reader: BufReader::new(s),
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+struct Client {
+    out: UnixStream,
+    reader: BufReader<UnixStream>,
+}
+
+impl Client {
+    fn send_raw(&mut self, bytes: &[u8]) -> Value {
+        self.out.write_all(bytes).expect("write");
+        let mut line = String::new();
+        let n = self.reader.read_line(&mut line).expect("a reply");
+        assert!(n > 0, "the server closed the connection");
+        serde_json::from_str(&line).unwrap_or_else(|e| panic!("reply {line:?}: {e}"))
+    }
+
+    fn req(&mut self, v: Value) -> Value {
+        let mut line = v.to_string();
+        line.push('\n');
+        self.send_raw(line.as_bytes())
+    }
+
+    fn simple(&mut self, name: &str) -> Value {
+        self.req(json!({"v": 1, "req": name}))
+    }
+}
+
+fn assert_ok(r: &Value) {
+    assert_eq!(r["ok"], json!(true), "{r}");
+    assert_eq!(r["v"], json!(1), "{r}");
+}
+
+fn assert_err(r: &Value, contains: &str) {
+    assert_eq!(r["ok"], json!(false), "{r}");
+    let e = r["error"].as_str().expect("an error string");
+    assert!(e.contains(contains), "{e:?} lacks {contains:?}");
+}
+
+#[test]
+fn status_round_trip_names_the_peer_and_the_socket_is_0660() {
+    let server = Server::start(&["--lockstep"]);
+    let mode = std::os::unix::fs::PermissionsExt::mode(
+        &std::fs::metadata(&server.socket).unwrap().permissions(),
+    );
+    assert_eq!(mode & 0o777, 0o660);
+    let mut c = server.client();
+    let r = c.req(json!({"v": 1, "req": "status", "id": "abc"}));
+    assert_ok(&r);
+    assert_eq!(r["id"], json!("abc"));
+    assert_eq!(r["you"]["pid"], json!(std::process::id()));
+    // SAFETY: getuid(2) has no preconditions.
+    assert_eq!(r["you"]["uid"], json!(unsafe { libc::getuid() }));
+    assert_eq!(r["you_control"], json!(false));
+    assert_eq!(r["run"], Value::Null);
+    let p = c.simple("procedures");
+    assert_ok(&p);
+    assert!(p["procedures"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|x| x["name"] == json!("six-decentralized")));
+}
+
+#[test]
+fn observers_are_refused_and_control_is_exclusive() {
+    let server = Server::start(&["--lockstep"]);
+    let mut a = server.client();
+    let mut b = server.client();
+    let start = json!({"v": 1, "req": "start", "procedure": "six-decentralized"});
+    assert_err(&a.req(start.clone()), "observe");
+    assert_err(&a.simple("abort"), "observe");
+    assert_ok(&a.simple("take_control"));
+    let r = b.simple("take_control");
+    assert_err(&r, "held by");
+    assert_err(&b.req(start.clone()), "observe");
+    assert_err(&b.simple("release_control"), "do not hold");
+    let s = b.simple("status");
+    assert_eq!(s["you_control"], json!(false));
+    let a_id = a.simple("status")["you"]["id"].clone();
+    assert_eq!(s["controller"]["id"], a_id);
+    assert_eq!(s["controller"]["pid"], json!(std::process::id()));
+    assert_ok(&a.simple("release_control"));
+    assert_ok(&b.simple("take_control"));
+    // The holder's disconnection releases control.
+    drop(b);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let r = a.simple("take_control");
+        if r["ok"] == json!(true) {
+            break;
+        }
+        assert!(Instant::now() < deadline, "{r}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn garbage_and_oversized_lines_get_errors_and_the_server_still_answers() {
+    let server = Server::start(&["--lockstep"]);
+    let mut c = server.client();
+    assert_err(&c.send_raw(b"garbage\n"), "malformed");
+    assert_err(&c.send_raw(b"[1,2]\n"), "object");
+    assert_err(&c.send_raw(b"{\"req\":\"status\"}\n"), "\"v\"");
+    assert_err(&c.send_raw(b"{\"v\":2,\"req\":\"status\"}\n"), "version");
+    assert_err(&c.send_raw(b"{\"v\":1,\"req\":\"fly\"}\n"), "unknown");
+    assert_err(&c.send_raw(b"{\"v\":1,\"req\":\"start\"}\n"), "procedure");
+    assert_err(&c.send_raw(b"\xff\xfe\n"), "malformed");
+    let mut big = vec![b'{'; 200 * 1024];
+    big.push(b'\n');
+    assert_err(&c.send_raw(&big), "longer than");
+    assert_ok(&c.simple("status"));
+    // A client that sends half a line and goes away does not stall the others.
+    {
+        let mut half = server.client();
+        half.out.write_all(b"{\"v\":1,").unwrap();
+    }
+    let mut d = server.client();
+    assert_ok(&d.simple("status"));
+    assert_ok(&c.simple("status"));
+}
+
+#[test]
+fn estop_is_open_to_observers_and_latches_until_the_operator_acknowledges() {
+    let server = Server::start(&["--lockstep"]);
+    let mut op = server.client();
+    let mut obs = server.client();
+    assert_ok(&op.simple("take_control"));
+    let r = obs.simple("estop");
+    assert_ok(&r);
+    assert_eq!(obs.simple("status")["estop_latched"], json!(true));
+    assert_err(&obs.simple("acknowledge"), "observe");
+    let start = json!({"v": 1, "req": "start", "procedure": "six-decentralized"});
+    assert_err(&op.req(start), "latched");
+    assert_ok(&op.simple("acknowledge"));
+    assert_eq!(obs.simple("status")["estop_latched"], json!(false));
+    assert_err(
+        &op.req(json!({"v": 1, "req": "start", "procedure": "no-such-procedure"})),
+        "no such procedure",
+    );
+    assert_eq!(op.simple("status")["run"], Value::Null);
+}
+
+#[test]
+fn start_then_abort_lands_and_is_reported() {
+    let server = Server::start(&[]);
+    let mut op = server.client();
+    let mut obs = server.client();
+    assert_ok(&op.simple("take_control"));
+    let r = op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"}));
+    assert_ok(&r);
+    assert_err(
+        &op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})),
+        "running",
+    );
+    let s = obs.simple("status");
+    assert_eq!(s["run"]["procedure"], json!("six-decentralized"), "{s}");
+    // Paced, the procedure takes about 9 s: 1 s in, it is arming or lifting.
+    std::thread::sleep(Duration::from_millis(1000));
+    assert_err(&obs.simple("abort"), "observe");
+    assert_ok(&op.simple("abort"));
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let last = loop {
+        let s = obs.simple("status");
+        if s["run"].is_null() {
+            break s["last_run"].clone();
+        }
+        assert!(Instant::now() < deadline, "the run never ended: {s}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(last["aborted"], json!(true), "{last}");
+    assert_eq!(last["landed"], json!(true), "{last}");
+    assert_eq!(last["succeeded"], json!(false), "{last}");
+    let log = PathBuf::from(last["log"].as_str().expect("a log path"));
+    assert!(log.starts_with(server.dir.path()), "{}", log.display());
+    assert!(log.is_file());
+}
+
+#[test]
+fn losing_the_operator_during_a_run_lands_the_bogie() {
+    let server = Server::start(&[]);
+    let mut op = server.client();
+    let mut obs = server.client();
+    assert_ok(&op.simple("take_control"));
+    assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
+    std::thread::sleep(Duration::from_millis(1000));
+    drop(op);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let last = loop {
+        let s = obs.simple("status");
+        if s["run"].is_null() {
+            break s["last_run"].clone();
+        }
+        assert!(Instant::now() < deadline, "the run never ended: {s}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(last["aborted"], json!(true), "{last}");
+    assert_eq!(last["landed"], json!(true), "{last}");
+    assert_eq!(last["succeeded"], json!(false), "{last}");
+    assert!(obs.simple("status")["controller"].is_null());
+}
+
+#[test]
+fn ctl_prints_one_reply_per_request_on_one_connection() {
+    let server = Server::start(&["--lockstep"]);
+    let out = Command::new(env!("CARGO_BIN_EXE_maglevd"))
+        .arg("ctl")
+        .arg("--socket")
+        .arg(&server.socket)
+        .args([
+            "take_control",
+            r#"{"v":1,"req":"status"}"#,
+            "release_control",
+        ])
+        .output()
+        .expect("ctl runs");
+    assert_eq!(out.status.code(), Some(0), "{out:?}");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let replies: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(replies.len(), 3, "{text}");
+    assert_eq!(replies[1]["you_control"], json!(true));
+    let out = Command::new(env!("CARGO_BIN_EXE_maglevd"))
+        .arg("ctl")
+        .arg("--socket")
+        .arg(&server.socket)
+        .args(["abort", "status"])
+        .output()
+        .expect("ctl runs");
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 1);
+    let out = Command::new(env!("CARGO_BIN_EXE_maglevd"))
+        .args(["ctl", "--socket"])
+        .arg(server.dir.path().join("nobody.sock"))
+        .arg("status")
+        .output()
+        .expect("ctl runs");
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+}
