@@ -27,7 +27,7 @@ use std::time::{Duration, Instant};
 
 use mcap::records::MessageHeader;
 use mcap::{Attachment, Compression, WriteOptions, Writer};
-use rtrb::Consumer;
+use rtrb::{Consumer, Producer, RingBuffer};
 use serde_json::{json, Value};
 
 use crate::interlock::Fault;
@@ -62,6 +62,54 @@ pub struct LoggerSetup {
     pub flush_interval: Duration,
     pub zstd_level: u32,
     pub chunk_size_bytes: u64,
+}
+
+/// A copy of the loop's samples and events for the operator API's
+/// telemetry, fed by the logger thread (never by the loop) after it has
+/// logged them: a push into a full ring drops the copy (counted in
+/// `dropped`), so a slow reader never slows the logger, let alone the loop.
+pub struct Tap {
+    pub samples: Producer<Sample>,
+    pub events: Producer<Event>,
+    pub dropped: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+/// The reading end of a [`Tap`]: abandoned once the logger has drained the loop.
+pub struct TapReader {
+    pub samples: Consumer<Sample>,
+    pub events: Consumer<Event>,
+    pub dropped: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+/// A tap with room for `samples` samples and `events` events.
+pub fn tap(samples: usize, events: usize) -> (Tap, TapReader) {
+    let (sp, sc) = RingBuffer::new(samples);
+    let (ep, ec) = RingBuffer::new(events);
+    let dropped = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    (
+        Tap {
+            samples: sp,
+            events: ep,
+            dropped: dropped.clone(),
+        },
+        TapReader {
+            samples: sc,
+            events: ec,
+            dropped,
+        },
+    )
+}
+
+impl Tap {
+    fn sample(&mut self, s: &Sample) {
+        if self.samples.push(*s).is_err() {
+            self.dropped
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+    fn event(&mut self, e: &Event) {
+        let _ = self.events.push(*e);
+    }
 }
 
 /// Messages from the main thread once the loop has ended.
@@ -336,7 +384,23 @@ impl Log {
     }
 
     fn event(&mut self, e: &Event) -> Result<(), String> {
-        let time_s = e.tick as f64 * self.period_ns as f64 * 1e-9;
+        let v = event_json(e, self.period_ns);
+        let channel = if e.kind.is_stage_change() {
+            self.ch.stage
+        } else {
+            self.ch.events
+        };
+        self.report.events += 1;
+        let data = serde_json::to_vec(&v).expect("json");
+        self.write(channel, self.tick_time(e.tick) + 1, &data)
+    }
+}
+
+/// An event as the log's `/maglevd/stage` and `/maglevd/events` channels
+/// (and the operator API's event lines) carry it.
+pub fn event_json(e: &Event, period_ns: u64) -> Value {
+    {
+        let time_s = e.tick as f64 * period_ns as f64 * 1e-9;
         let mut v = json!({"tick": e.tick, "time_s": time_s, "event": e.kind.name()});
         let o = v.as_object_mut().expect("object");
         match e.kind {
@@ -384,14 +448,7 @@ impl Log {
             }
             EventKind::AbortRequested | EventKind::TestInputStarted => {}
         }
-        let channel = if e.kind.is_stage_change() {
-            self.ch.stage
-        } else {
-            self.ch.events
-        };
-        self.report.events += 1;
-        let data = serde_json::to_vec(&v).expect("json");
-        self.write(channel, self.tick_time(e.tick) + 1, &data)
+        v
     }
 }
 
@@ -406,8 +463,18 @@ fn finite(v: f64) -> Value {
 /// Starts the logger thread; the file is created before this returns.
 pub fn spawn(
     setup: LoggerSetup,
+    samples: Consumer<Sample>,
+    events: Consumer<Event>,
+) -> Result<LoggerHandle, String> {
+    spawn_tapped(setup, samples, events, None)
+}
+
+/// [`spawn`], forwarding each sample and event it has logged into `tap`.
+pub fn spawn_tapped(
+    setup: LoggerSetup,
     mut samples: Consumer<Sample>,
     mut events: Consumer<Event>,
+    mut tap: Option<Tap>,
 ) -> Result<LoggerHandle, String> {
     let mut log = Log::open(&setup)?;
     let (tx, rx) = mpsc::channel::<Control>();
@@ -429,12 +496,18 @@ pub fn spawn(
                     }
                     expected_tick = s.tick + 1;
                     result = result.and(log.sample(&s));
+                    if let Some(t) = &mut tap {
+                        t.sample(&s);
+                    }
                     while let Ok(e) = events.peek() {
                         if e.tick > s.tick {
                             break;
                         }
                         let e = events.pop().expect("peeked");
                         result = result.and(log.event(&e));
+                        if let Some(t) = &mut tap {
+                            t.event(&e);
+                        }
                     }
                     if last_flush.elapsed() >= flush_interval {
                         break;
@@ -449,7 +522,12 @@ pub fn spawn(
                     if samples.is_abandoned() && samples.is_empty() {
                         while let Ok(e) = events.pop() {
                             result = result.and(log.event(&e));
+                            if let Some(t) = &mut tap {
+                                t.event(&e);
+                            }
                         }
+                        // The telemetry reader sees the tap abandoned: the run's stream ends.
+                        drop(tap.take());
                         break;
                     }
                     std::thread::sleep(Duration::from_micros(500));

@@ -91,6 +91,14 @@ enum Cmd {
         lockstep: bool,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Also listen on TCP 127.0.0.1:PORT (0: a free port, named by
+        /// `status`); each connection's first line must be
+        /// {"v":1,"req":"auth","token":"..."} with the token in --token-file.
+        #[arg(long, value_name = "PORT", requires = "token_file")]
+        tcp: Option<u16>,
+        /// The TCP clients' token (the file's text, trimmed).
+        #[arg(long, value_name = "FILE", requires = "tcp")]
+        token_file: Option<PathBuf>,
     },
     /// Sends requests to `maglevd serve` on one connection and prints each
     /// reply line; exits 0 if every reply is ok, 1 at the first refusal, 2
@@ -202,6 +210,8 @@ fn main() -> ExitCode {
             log_dir,
             lockstep,
             seed,
+            tcp,
+            token_file,
         } => {
             let stop = Arc::new(AtomicBool::new(false));
             for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -215,6 +225,8 @@ fn main() -> ExitCode {
                 log_dir,
                 lockstep,
                 seed,
+                tcp_port: tcp,
+                token_file,
             };
             let path = opts.socket.clone();
             match maglevd::api::serve(opts, stop) {

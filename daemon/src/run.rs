@@ -24,7 +24,7 @@ use serde_json::{json, Value};
 
 use crate::config::{default_config_path, Config};
 use crate::interlock::Fault;
-use crate::logger::{self, LoggerReport, LoggerSetup, RecordedFile};
+use crate::logger::{self, LoggerReport, LoggerSetup, RecordedFile, Tap};
 use crate::procedure::{self, Procedure, StageKind};
 use crate::rt::{
     self, Command, Estimator, InterlockLimits, LoopIo, LoopReport, LoopSetup, Plan, Timing,
@@ -634,24 +634,46 @@ pub fn execute_controlled(
     stop: Option<Arc<AtomicBool>>,
     control: Option<Arc<RunControl>>,
 ) -> Result<RunReport, DaemonError> {
+    execute_tapped(opts, p, stop, control, None)
+}
+
+/// [`execute_controlled`] with a telemetry [`Tap`] that the logger thread
+/// feeds with every sample and event it has logged (`maglevd serve`).
+pub fn execute_tapped(
+    opts: &RunOptions,
+    p: Prepared,
+    stop: Option<Arc<AtomicBool>>,
+    control: Option<Arc<RunControl>>,
+    tap: Option<Tap>,
+) -> Result<RunReport, DaemonError> {
     let setup = loop_setup(opts, &p)?;
     match opts.backend {
         Backend::Sim => {
             let daq = sim_daq(opts, &p)?;
             // After the loop, the bench runs on 0.5 s with the outputs off:
             // the bogie's end state (on its skids or not) is in the report.
-            execute_on(opts, p, daq, setup, stop, control, |d: &mut SimDaq| {
+            execute_on(opts, p, daq, setup, stop, control, tap, |d: &mut SimDaq| {
                 d.coast(0.5);
                 Some((*d.safety_log(), *d.plant().contacts()))
             })
         }
         Backend::Comedi => {
             let daq = comedi_daq(&p)?;
-            execute_on(opts, p, daq, setup, stop, control, |_: &mut ComediDaq| None)
+            execute_on(
+                opts,
+                p,
+                daq,
+                setup,
+                stop,
+                control,
+                tap,
+                |_: &mut ComediDaq| None,
+            )
         }
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn execute_on<D: Daq + Send + 'static>(
     opts: &RunOptions,
     p: Prepared,
@@ -659,6 +681,7 @@ fn execute_on<D: Daq + Send + 'static>(
     setup: LoopSetup,
     stop: Option<Arc<AtomicBool>>,
     control: Option<Arc<RunControl>>,
+    tap: Option<Tap>,
     probe: fn(&mut D) -> Option<(SafetyLog, ContactLog)>,
 ) -> Result<RunReport, DaemonError> {
     let params = &p.params;
@@ -720,7 +743,7 @@ fn execute_on<D: Daq + Send + 'static>(
     let (sample_tx, sample_rx) = rtrb::RingBuffer::new(p.config.rt_loop.sample_ring);
     let (event_tx, event_rx) = rtrb::RingBuffer::new(p.config.rt_loop.event_ring);
     let (mut command_tx, command_rx) = rtrb::RingBuffer::new(p.config.rt_loop.command_ring);
-    let logger = logger::spawn(
+    let logger = logger::spawn_tapped(
         LoggerSetup {
             path: log_path.clone(),
             files,
@@ -733,6 +756,7 @@ fn execute_on<D: Daq + Send + 'static>(
         },
         sample_rx,
         event_rx,
+        tap,
     )
     .map_err(DaemonError::Log)?;
     tracing::info!(

@@ -104,6 +104,56 @@ impl Client {
     fn simple(&mut self, name: &str) -> Value {
         self.req(json!({"v": 1, "req": name}))
     }
+
+    /// The next line the server sends (a stream line or a reply); None at EOF.
+    fn next(&mut self) -> Option<Value> {
+        let mut line = String::new();
+        match self.reader.read_line(&mut line) {
+            Ok(0) | Err(_) => None,
+            Ok(_) => Some(serde_json::from_str(&line).unwrap_or_else(|e| panic!("{line:?}: {e}"))),
+        }
+    }
+
+    /// Telemetry windows until the run's `finished` event.
+    fn windows_until_finished(&mut self) -> Vec<Value> {
+        let mut windows = Vec::new();
+        loop {
+            let v = self
+                .next()
+                .expect("the stream ended before the run finished");
+            match v["stream"].as_str() {
+                Some("telemetry") => windows.push(v),
+                Some("event") if v["event"] == json!("finished") => return windows,
+                _ => {}
+            }
+        }
+    }
+}
+
+fn wait_for_run_end(c: &mut Client) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(180);
+    loop {
+        let s = c.simple("status");
+        if s["run"].is_null() && s["runs"].as_u64() > Some(0) {
+            return s["last_run"].clone();
+        }
+        assert!(Instant::now() < deadline, "the run never ended: {s}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Every window's min <= max for every channel it reports.
+fn check_window(w: &Value) {
+    for key in ["gap_m", "current_a", "flux_density_t", "lateral_m"] {
+        let (min, max) = (w[key]["min"].as_array(), w[key]["max"].as_array());
+        let (min, max) = (min.expect(key), max.expect(key));
+        assert_eq!(min.len(), max.len());
+        for (a, b) in min.iter().zip(max) {
+            if let (Some(a), Some(b)) = (a.as_f64(), b.as_f64()) {
+                assert!(a <= b, "{key}: min {a} > max {b} in {w}");
+            }
+        }
+    }
 }
 
 fn assert_ok(r: &Value) {
@@ -318,4 +368,203 @@ fn ctl_prints_one_reply_per_request_on_one_connection() {
         .output()
         .expect("ctl runs");
     assert_eq!(out.status.code(), Some(2), "{out:?}");
+}
+
+#[test]
+fn telemetry_during_a_lockstep_run_is_decimated_with_min_and_max() {
+    let server = Server::start(&["--lockstep"]);
+    let mut sub = server.client();
+    let mut op = server.client();
+    assert_err(
+        &sub.req(json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": 5000})),
+        "rate_hz",
+    );
+    let r = sub.req(json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": 100, "id": 9}));
+    assert_ok(&r);
+    assert_eq!(r["id"], json!(9));
+    assert_eq!(r["subscribed"]["rate_hz"], json!(100.0));
+    assert_ok(&op.simple("take_control"));
+    assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
+    let windows = sub.windows_until_finished();
+    assert!(windows.len() > 100, "{} windows", windows.len());
+    let mut last_tick = None;
+    let mut stages = std::collections::BTreeSet::new();
+    for w in &windows {
+        assert_eq!(w["v"], json!(1));
+        assert_eq!(w["ticks"], json!(100), "10 kHz / 100 Hz: {w}");
+        check_window(w);
+        let tick = w["tick"].as_u64().unwrap();
+        if let Some(t) = last_tick {
+            assert!(tick > t, "windows out of order");
+            if w["tap_dropped"] == json!(0) {
+                assert_eq!(tick, t + 100, "a window missing");
+            }
+        }
+        last_tick = Some(tick);
+        stages.insert(w["stage"].as_str().unwrap().to_string());
+        // Plausible gaps: between the rail and the skids' travel.
+        for g in w["gap_m"]["min"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .chain(w["gap_m"]["max"].as_array().unwrap())
+        {
+            let g = g.as_f64().expect("a gap");
+            assert!((0.0..0.03).contains(&g), "gap {g} in {w}");
+        }
+    }
+    assert!(stages.contains("hold"), "{stages:?}");
+    // In the hold the gaps are near the nominal 10 mm.
+    let hold = windows
+        .iter()
+        .rev()
+        .find(|w| w["stage"] == json!("hold") && w["stage_first"] == json!("hold"))
+        .unwrap();
+    for g in hold["gap_m"]["max"].as_array().unwrap() {
+        let g = g.as_f64().unwrap();
+        assert!((0.007..0.013).contains(&g), "hold gap {g} in {hold}");
+    }
+    let last = wait_for_run_end(&mut op);
+    assert_eq!(last["succeeded"], json!(true), "{last}");
+    assert_ok(&sub.simple("unsubscribe_telemetry"));
+}
+
+#[test]
+fn a_client_that_stops_reading_is_dropped_and_does_not_delay_another() {
+    let server = Server::start(&["--lockstep"]);
+    let mut stalled = server.client();
+    let mut reader = server.client();
+    let mut op = server.client();
+    let sub = json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": 1000});
+    assert_ok(&stalled.req(sub.clone()));
+    assert_ok(&reader.req(sub));
+    assert_ok(&op.simple("take_control"));
+    assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
+    // The reader gets the whole run while the stalled client reads nothing.
+    let windows = reader.windows_until_finished();
+    assert!(windows.len() > 1000, "{} windows", windows.len());
+    for w in &windows {
+        check_window(w);
+    }
+    let last = wait_for_run_end(&mut op);
+    assert_eq!(last["succeeded"], json!(true), "{last}");
+    // The stalled client was dropped: what was queued, then the end of the stream.
+    // (The last line may be cut short by the shutdown.)
+    let mut got = 0usize;
+    let mut line = String::new();
+    while stalled.reader.read_line(&mut line).unwrap_or(0) > 0 {
+        if line.ends_with('\n') {
+            let v: Value = serde_json::from_str(&line).unwrap();
+            if v["stream"] == json!("telemetry") {
+                got += 1;
+            }
+        }
+        line.clear();
+    }
+    assert!(
+        got < windows.len(),
+        "the stalled client got {got} of {}",
+        windows.len()
+    );
+    let s = op.simple("status");
+    assert_eq!(s["clients"].as_array().unwrap().len(), 2, "{s}");
+}
+
+#[test]
+fn tcp_needs_the_token_on_its_first_line() {
+    use std::net::TcpStream;
+    let token_dir = tempfile::tempdir().unwrap();
+    let token_file = token_dir.path().join("token");
+    std::fs::write(&token_file, "s3cret-token\n").unwrap();
+    let server = Server::start(&[
+        "--lockstep",
+        "--tcp",
+        "0",
+        "--token-file",
+        token_file.to_str().unwrap(),
+    ]);
+    let port = server.client().simple("status")["tcp_port"]
+        .as_u64()
+        .expect("a tcp port") as u16;
+    let talk = |first: &str| -> (Vec<Value>, TcpStream) {
+        let s = TcpStream::connect(("127.0.0.1", port)).expect("tcp connect");
+        s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+        let mut out = s.try_clone().unwrap();
+        out.write_all(first.as_bytes()).unwrap();
+        let mut r = BufReader::new(s.try_clone().unwrap());
+        let mut line = String::new();
+        r.read_line(&mut line).unwrap();
+        let mut lines: Vec<Value> = vec![serde_json::from_str(&line).unwrap()];
+        if lines[0]["ok"] == json!(false) {
+            // Refused: the server closes the connection.
+            line.clear();
+            assert_eq!(r.read_line(&mut line).unwrap_or(0), 0, "{line}");
+        } else {
+            out.write_all(b"{\"v\":1,\"req\":\"status\"}\n").unwrap();
+            line.clear();
+            r.read_line(&mut line).unwrap();
+            lines.push(serde_json::from_str(&line).unwrap());
+        }
+        (lines, s)
+    };
+    let (r, _) = talk("{\"v\":1,\"req\":\"status\"}\n");
+    assert_err(&r[0], "authentication required");
+    let (r, _) = talk("{\"v\":1,\"req\":\"auth\",\"token\":\"wrong\"}\n");
+    assert_err(&r[0], "wrong token");
+    let (r, _) = talk("{\"v\":1,\"req\":\"auth\",\"token\":\"s3cret-toke\"}\n");
+    assert_err(&r[0], "wrong token");
+    let (r, _) = talk("garbage\n");
+    assert_err(&r[0], "authentication required");
+    let (r, _) = talk("{\"v\":1,\"req\":\"auth\",\"token\":\"s3cret-token\"}\n");
+    assert_ok(&r[0]);
+    assert_eq!(r[0]["authenticated"], json!(true));
+    assert_ok(&r[1]);
+    assert!(
+        r[1]["you"]["tcp"]
+            .as_str()
+            .unwrap()
+            .starts_with("127.0.0.1:"),
+        "{}",
+        r[1]
+    );
+    // The Unix socket needs no auth.
+    assert_err(
+        &server
+            .client()
+            .req(json!({"v": 1, "req": "auth", "token": "x"})),
+        "Unix socket",
+    );
+    // --tcp without --token-file is refused at the command line.
+    let out = Command::new(env!("CARGO_BIN_EXE_maglevd"))
+        .args(["serve", "--tcp", "0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+}
+
+#[test]
+fn arbitrary_lines_get_error_replies_from_the_live_server() {
+    use proptest::prelude::*;
+    use proptest::test_runner::{Config, TestRunner};
+    let server = Server::start(&["--lockstep"]);
+    let c = std::cell::RefCell::new(server.client());
+    let mut runner = TestRunner::new(Config {
+        cases: 300,
+        ..Config::default()
+    });
+    let line = prop::collection::vec(
+        any::<u8>().prop_filter("no newline", |b| *b != b'\n'),
+        1..400,
+    )
+    .prop_filter("not blank", |v| !v.iter().all(u8::is_ascii_whitespace));
+    runner
+        .run(&line, |mut bytes| {
+            bytes.push(b'\n');
+            let r = c.borrow_mut().send_raw(&bytes);
+            prop_assert_eq!(&r["ok"], &json!(false));
+            prop_assert!(r["error"].is_string());
+            Ok(())
+        })
+        .unwrap();
+    assert_ok(&c.borrow_mut().simple("status"));
 }

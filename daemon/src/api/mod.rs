@@ -9,6 +9,7 @@
 pub mod client;
 pub mod protocol;
 pub mod server;
+pub mod telemetry;
 
 pub use protocol::{Request, MAX_LINE_BYTES, VERSION};
 pub use server::{default_socket_path, serve, ServeOptions, MAX_CLIENTS};

@@ -14,7 +14,7 @@ pub const VERSION: u64 = 1;
 pub const MAX_LINE_BYTES: usize = 64 * 1024;
 
 /// The requests' names, as `"req"` spells them.
-pub const REQUESTS: [&str; 9] = [
+pub const REQUESTS: [&str; 11] = [
     "status",
     "procedures",
     "take_control",
@@ -24,6 +24,8 @@ pub const REQUESTS: [&str; 9] = [
     "estop",
     "acknowledge",
     "subscribe_telemetry",
+    "unsubscribe_telemetry",
+    "auth",
 ];
 
 /// A parsed request.
@@ -33,11 +35,22 @@ pub enum Request {
     Procedures,
     TakeControl,
     ReleaseControl,
-    Start { procedure: String },
+    Start {
+        procedure: String,
+    },
     Abort,
     EStop,
     Acknowledge,
-    SubscribeTelemetry { rate_hz: f64 },
+    /// Windows at `rate_hz` (1..=1000); `events`: stage changes and faults too.
+    SubscribeTelemetry {
+        rate_hz: f64,
+        events: bool,
+    },
+    UnsubscribeTelemetry,
+    /// The first line on a TCP connection.
+    Auth {
+        token: String,
+    },
 }
 
 /// A request line parsed: the request, or the error to reply; the `id` to echo either way.
@@ -83,12 +96,25 @@ fn request_of(obj: &Map<String, Value>) -> Result<Request, String> {
         "estop" => Request::EStop,
         "acknowledge" => Request::Acknowledge,
         "subscribe_telemetry" => {
-            let rate_hz = obj.get("rate_hz").and_then(Value::as_f64).unwrap_or(50.0);
-            if !(rate_hz > 0.0 && rate_hz <= 1000.0) {
-                return Err(format!("rate_hz must be in (0, 1000], not {rate_hz}"));
-            }
-            Request::SubscribeTelemetry { rate_hz }
+            let rate_hz = match obj.get("rate_hz") {
+                None => 50.0,
+                Some(v) => match v.as_f64() {
+                    Some(r) if (1.0..=1000.0).contains(&r) => r,
+                    _ => return Err(format!("rate_hz must be a number in 1..=1000, not {v}")),
+                },
+            };
+            let events = match obj.get("events") {
+                None => true,
+                Some(Value::Bool(b)) => *b,
+                Some(_) => return Err("\"events\" must be true or false".into()),
+            };
+            Request::SubscribeTelemetry { rate_hz, events }
         }
+        "unsubscribe_telemetry" => Request::UnsubscribeTelemetry,
+        "auth" => match obj.get("token") {
+            Some(Value::String(t)) => Request::Auth { token: t.clone() },
+            _ => return Err("auth needs \"token\": a string".into()),
+        },
         other => {
             return Err(format!(
                 "unknown request `{other}` (one of {})",
@@ -218,6 +244,95 @@ mod tests {
             .contains("unknown"));
         assert!(parse_request(br#"{"v":1,"req":"start"}"#).1.is_err());
         assert!(parse_request(br#"[1]"#).1.is_err());
+        assert_eq!(
+            parse_request(br#"{"v":1,"req":"subscribe_telemetry","rate_hz":10,"events":false}"#).1,
+            Ok(Request::SubscribeTelemetry {
+                rate_hz: 10.0,
+                events: false
+            })
+        );
+        for bad in [
+            r#"{"v":1,"req":"subscribe_telemetry","rate_hz":0.5}"#,
+            r#"{"v":1,"req":"subscribe_telemetry","rate_hz":1001}"#,
+            r#"{"v":1,"req":"subscribe_telemetry","rate_hz":"fast"}"#,
+            r#"{"v":1,"req":"subscribe_telemetry","events":1}"#,
+            r#"{"v":1,"req":"auth"}"#,
+        ] {
+            assert!(parse_request(bad.as_bytes()).1.is_err(), "{bad}");
+        }
+    }
+
+    use proptest::prelude::*;
+
+    fn json_ish() -> impl Strategy<Value = Vec<u8>> {
+        // Fragments of requests, recombined: nearer misses than random bytes.
+        let frag = prop::sample::select(vec![
+            "{",
+            "}",
+            "\"v\"",
+            ":",
+            "1",
+            "2",
+            ",",
+            "\"req\"",
+            "\"status\"",
+            "\"start\"",
+            "\"procedure\"",
+            "\"rate_hz\"",
+            "\"subscribe_telemetry\"",
+            "\"auth\"",
+            "\"token\"",
+            "null",
+            "[",
+            "]",
+            "1e999",
+            "-0",
+            "\"\\u0000\"",
+            "\"id\"",
+            " ",
+            "true",
+            "\"\\ud800\"",
+            "\u{e9}",
+            "\"events\"",
+        ]);
+        prop::collection::vec(frag, 0..24).prop_map(|v| v.concat().into_bytes())
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(10_000))]
+
+        /// Arbitrary bytes never panic the parser; what is not a request gets
+        /// an error reply that is one valid JSON line with `ok: false`.
+        #[test]
+        fn arbitrary_bytes_never_panic_and_get_an_error(
+            bytes in prop_oneof![prop::collection::vec(any::<u8>(), 0..512), json_ish()]
+        ) {
+            let (id, r) = parse_request(&bytes);
+            match r {
+                Ok(_) => {
+                    // Only a JSON object with "v": 1 and a known "req" parses.
+                    let v: Value = serde_json::from_slice(&bytes).expect("it parsed");
+                    prop_assert_eq!(v.get("v").and_then(Value::as_u64), Some(VERSION));
+                }
+                Err(e) => {
+                    let reply = error_reply(id, e);
+                    let text = serde_json::to_string(&reply).unwrap();
+                    prop_assert!(!text.contains('\n'));
+                    let back: Value = serde_json::from_str(&text).unwrap();
+                    prop_assert_eq!(&back["ok"], &json!(false));
+                    prop_assert!(back["error"].is_string());
+                }
+            }
+            // The bounded reader never panics and never keeps more than its limit.
+            let mut r = io::BufReader::with_capacity(7, &bytes[..]);
+            let mut buf = Vec::new();
+            for _ in 0..=bytes.len() {
+                match read_line_bounded(&mut r, &mut buf, 16).unwrap() {
+                    Line::Eof => break,
+                    _ => prop_assert!(buf.len() <= 16),
+                }
+            }
+        }
     }
 
     #[test]

@@ -6,20 +6,29 @@
 //! ring. Roles: every client observes; one client at a time holds control
 //! (the operator) and only it may start, abort and acknowledge. The e-stop
 //! is open to every client.
+//!
+//! Each client has a writer thread fed by a bounded queue of lines
+//! ([`CLIENT_QUEUE_LINES`]): replies wait for room, telemetry does not (a
+//! client whose queue is full is dropped, see [`super::telemetry`]).
+//! Opt-in TCP on 127.0.0.1 (`--tcp PORT --token-file FILE`): the first line
+//! must be `{"v":1,"req":"auth","token":"..."}`.
 
 use std::collections::BTreeMap;
-use std::io::{self, BufReader, Write};
+use std::io::{self, BufReader, Read, Write};
+use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
 use std::os::unix::fs::PermissionsExt;
 use std::os::unix::io::AsRawFd;
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 
 use super::protocol::{error_reply, ok_reply, parse_request, read_line_bounded, Line, Request};
+use super::telemetry::{Hub, CLIENT_QUEUE_LINES, TAP_EVENTS, TAP_SAMPLES};
 use super::MAX_LINE_BYTES;
 use crate::run::{self, RunControl, RunOptions};
 
@@ -36,6 +45,58 @@ pub struct ServeOptions {
     /// Run the simulated bogie in lockstep instead of paced (tests, demos).
     pub lockstep: bool,
     pub seed: u64,
+    /// Also listen on 127.0.0.1:PORT (0: any free port, see `status`),
+    /// clients authenticating with the token in `token_file`.
+    pub tcp_port: Option<u16>,
+    pub token_file: Option<PathBuf>,
+}
+
+/// How long a TCP client has to send its `auth` line.
+pub const AUTH_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// A client's connection: the Unix socket or an authenticated TCP one.
+enum Stream {
+    Unix(UnixStream),
+    Tcp(TcpStream),
+}
+
+impl Stream {
+    fn try_clone(&self) -> io::Result<Stream> {
+        Ok(match self {
+            Stream::Unix(s) => Stream::Unix(s.try_clone()?),
+            Stream::Tcp(s) => Stream::Tcp(s.try_clone()?),
+        })
+    }
+    fn shutdown(&self) {
+        let _ = match self {
+            Stream::Unix(s) => s.shutdown(Shutdown::Both),
+            Stream::Tcp(s) => s.shutdown(Shutdown::Both),
+        };
+    }
+}
+
+impl Read for Stream {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        match self {
+            Stream::Unix(s) => s.read(buf),
+            Stream::Tcp(s) => s.read(buf),
+        }
+    }
+}
+
+impl Write for Stream {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        match self {
+            Stream::Unix(s) => s.write(buf),
+            Stream::Tcp(s) => s.write(buf),
+        }
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        match self {
+            Stream::Unix(s) => s.flush(),
+            Stream::Tcp(s) => s.flush(),
+        }
+    }
 }
 
 /// `$XDG_RUNTIME_DIR/maglevd.sock`, or `/tmp/maglevd-$UID.sock` without one.
@@ -54,11 +115,17 @@ struct Peer {
     uid: u32,
     gid: u32,
     pid: i32,
+    /// A TCP client's address (no kernel credentials: uid, gid, pid are null).
+    tcp: Option<SocketAddr>,
 }
 
 impl Peer {
     fn json(&self) -> Value {
-        json!({"id": self.id, "uid": self.uid, "gid": self.gid, "pid": self.pid})
+        match self.tcp {
+            None => json!({"id": self.id, "uid": self.uid, "gid": self.gid, "pid": self.pid}),
+            Some(a) => json!({"id": self.id, "uid": null, "gid": null, "pid": null,
+                              "tcp": a.to_string()}),
+        }
     }
 }
 
@@ -80,11 +147,16 @@ struct State {
     runs: u64,
     /// Set by an e-stop, cleared by the operator's acknowledge: no start until then.
     estop_latched: bool,
+    /// The TCP port listened on, if any.
+    tcp_port: Option<u16>,
 }
 
 struct Shared {
     opts: ServeOptions,
     state: Mutex<State>,
+    hub: Hub,
+    /// The TCP clients' token.
+    token: Option<Vec<u8>>,
 }
 
 impl Shared {
@@ -133,26 +205,103 @@ fn bind(path: &Path) -> io::Result<UnixListener> {
 
 /// Serves until `stop` is set (SIGINT/SIGTERM): then a run in progress is
 /// aborted and waited for (its landing), and the socket file removed.
+/// The token in `path`, trimmed; refused when empty.
+fn read_token(path: &Path) -> io::Result<Vec<u8>> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        io::Error::new(
+            e.kind(),
+            format!("cannot read the token file {}: {e}", path.display()),
+        )
+    })?;
+    let token = text.trim();
+    if token.is_empty() {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!("the token file {} is empty", path.display()),
+        ));
+    }
+    if let Ok(m) = std::fs::metadata(path) {
+        if m.permissions().mode() & 0o077 != 0 {
+            tracing::warn!(file = %path.display(), "the token file is readable by others than its owner");
+        }
+    }
+    Ok(token.as_bytes().to_vec())
+}
+
+/// Compares without an early exit on the first differing byte.
+fn token_eq(a: &[u8], b: &[u8]) -> bool {
+    let mut diff = (a.len() != b.len()) as u8;
+    for (i, x) in a.iter().enumerate() {
+        diff |= x ^ b.get(i).copied().unwrap_or(!x);
+    }
+    diff == 0
+}
+
+/// Serves until `stop` is set (SIGINT/SIGTERM): then a run in progress is
+/// aborted and waited for (its landing), and the socket file removed.
 pub fn serve(opts: ServeOptions, stop: Arc<AtomicBool>) -> io::Result<()> {
+    let (token, tcp) = match opts.tcp_port {
+        None => (None, None),
+        Some(port) => {
+            let Some(file) = &opts.token_file else {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    "--tcp needs --token-file",
+                ));
+            };
+            let token = read_token(file)?;
+            let l = TcpListener::bind(("127.0.0.1", port))?;
+            l.set_nonblocking(true)?;
+            (Some(token), Some(l))
+        }
+    };
     let listener = bind(&opts.socket)?;
     listener.set_nonblocking(true)?;
-    tracing::info!(socket = %opts.socket.display(), lockstep = opts.lockstep, "maglevd serving");
+    let tcp_port = tcp
+        .as_ref()
+        .and_then(|l| l.local_addr().ok())
+        .map(|a| a.port());
+    tracing::info!(socket = %opts.socket.display(), tcp_port, lockstep = opts.lockstep, "maglevd serving");
     let socket = opts.socket.clone();
     let shared = Arc::new(Shared {
         opts,
-        state: Mutex::new(State::default()),
+        state: Mutex::new(State {
+            tcp_port,
+            ..State::default()
+        }),
+        hub: Hub::default(),
+        token,
     });
     while !stop.load(Ordering::Relaxed) {
+        let mut idle = true;
         match listener.accept() {
-            Ok((stream, _)) => accept(&shared, stream),
-            Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
-                std::thread::sleep(Duration::from_millis(10))
+            Ok((stream, _)) => {
+                idle = false;
+                accept(&shared, stream)
             }
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
             Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
             Err(e) => {
                 tracing::warn!("accept: {e}");
                 std::thread::sleep(Duration::from_millis(50));
             }
+        }
+        if let Some(l) = &tcp {
+            match l.accept() {
+                Ok((stream, addr)) => {
+                    idle = false;
+                    accept_tcp(&shared, stream, addr)
+                }
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(e) => {
+                    tracing::warn!("tcp accept: {e}");
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+            }
+        }
+        if idle {
+            std::thread::sleep(Duration::from_millis(10));
         }
     }
     tracing::info!("stopping: aborting any run and waiting for its landing");
@@ -184,6 +333,75 @@ fn accept(shared: &Arc<Shared>, stream: UnixStream) {
         return;
     }
     let (uid, gid, pid) = peer_cred(&stream).unwrap_or((u32::MAX, u32::MAX, -1));
+    let stream = Stream::Unix(stream);
+    let Ok(reader) = stream.try_clone() else {
+        return;
+    };
+    register(
+        shared,
+        stream,
+        BufReader::new(reader),
+        (uid, gid, pid),
+        None,
+    );
+}
+
+/// A TCP client: its first line must authenticate it (within [`AUTH_TIMEOUT`]).
+fn accept_tcp(shared: &Arc<Shared>, stream: TcpStream, addr: SocketAddr) {
+    let shared = Arc::clone(shared);
+    let _ = std::thread::Builder::new()
+        .name("maglevd-auth".into())
+        .spawn(move || {
+            if stream.set_nonblocking(false).is_err()
+                || stream.set_read_timeout(Some(AUTH_TIMEOUT)).is_err()
+            {
+                return;
+            }
+            let _ = stream.set_nodelay(true);
+            let Ok(r) = stream.try_clone() else {
+                return;
+            };
+            let mut reader = BufReader::new(Stream::Tcp(r));
+            let mut out = Stream::Tcp(stream);
+            let mut buf = Vec::with_capacity(256);
+            let refusal = match read_line_bounded(&mut reader, &mut buf, 4096) {
+                Ok(Line::Line) => match parse_request(&buf) {
+                    (_, Ok(Request::Auth { token })) => {
+                        let expected = shared.token.as_deref().unwrap_or_default();
+                        if token_eq(token.as_bytes(), expected) {
+                            None
+                        } else {
+                            Some("authentication failed: wrong token")
+                        }
+                    }
+                    _ => Some("authentication required: the first line must be {\"v\":1,\"req\":\"auth\",\"token\":\"...\"}"),
+                },
+                Ok(Line::TooLong) => Some("authentication required: the first line is too long"),
+                Ok(Line::Eof) | Err(_) => Some("authentication required: no auth line in time"),
+            };
+            if let Some(why) = refusal {
+                tracing::warn!(%addr, why, "tcp client refused");
+                let _ = write_reply(&mut out, &error_reply(None, why));
+                out.shutdown();
+                return;
+            }
+            if let Stream::Tcp(s) = &out {
+                if s.set_read_timeout(None).is_err() {
+                    return;
+                }
+            }
+            let _ = write_reply(&mut out, &ok_reply(None, json!({"authenticated": true})));
+            register(&shared, out, reader, (u32::MAX, u32::MAX, -1), Some(addr));
+        });
+}
+
+fn register(
+    shared: &Arc<Shared>,
+    stream: Stream,
+    reader: BufReader<Stream>,
+    (uid, gid, pid): (u32, u32, i32),
+    tcp: Option<SocketAddr>,
+) {
     let peer = {
         let mut st = shared.lock();
         if st.clients.len() >= MAX_CLIENTS {
@@ -195,6 +413,7 @@ fn accept(shared: &Arc<Shared>, stream: UnixStream) {
                 uid,
                 gid,
                 pid,
+                tcp,
             };
             st.clients.insert(peer.id, peer);
             Some(peer)
@@ -215,7 +434,7 @@ fn accept(shared: &Arc<Shared>, stream: UnixStream) {
         .spawn({
             let shared = Arc::clone(&shared);
             move || {
-                client(&shared, peer, stream);
+                client(&shared, peer, stream, reader);
                 disconnect(&shared, peer.id);
             }
         });
@@ -225,6 +444,7 @@ fn accept(shared: &Arc<Shared>, stream: UnixStream) {
 }
 
 fn disconnect(shared: &Shared, id: u64) {
+    shared.hub.unsubscribe(id);
     let mut st = shared.lock();
     st.clients.remove(&id);
     if st.controller == Some(id) {
@@ -253,11 +473,44 @@ fn write_reply(w: &mut impl Write, reply: &Value) -> io::Result<()> {
     w.flush()
 }
 
-fn client(shared: &Arc<Shared>, peer: Peer, stream: UnixStream) {
-    let Ok(mut out) = stream.try_clone() else {
+fn encode(reply: &Value) -> Vec<u8> {
+    let mut line = serde_json::to_vec(reply).unwrap_or_else(|_| b"{}".to_vec());
+    line.push(b'\n');
+    line
+}
+
+/// The client's writer: lines from its queue to its socket, flushed when
+/// the queue is empty; on a write error the connection is shut down.
+fn writer(out: Stream, lines: Receiver<Vec<u8>>) {
+    let mut w = io::BufWriter::with_capacity(64 * 1024, out);
+    while let Ok(line) = lines.recv() {
+        let mut ok = w.write_all(&line).is_ok();
+        while ok {
+            match lines.try_recv() {
+                Ok(l) => ok = w.write_all(&l).is_ok(),
+                Err(_) => break,
+            }
+        }
+        if !ok || w.flush().is_err() {
+            w.get_ref().shutdown();
+            return;
+        }
+    }
+}
+
+fn client(shared: &Arc<Shared>, peer: Peer, stream: Stream, mut reader: BufReader<Stream>) {
+    let Ok(kill) = stream.try_clone() else {
         return;
     };
-    let mut reader = BufReader::new(stream);
+    let (tx, rx): (SyncSender<Vec<u8>>, _) = sync_channel(CLIENT_QUEUE_LINES);
+    if std::thread::Builder::new()
+        .name(format!("maglevd-client-{}-w", peer.id))
+        .spawn(move || writer(stream, rx))
+        .is_err()
+    {
+        return;
+    }
+    let kill = Arc::new(kill);
     let mut buf = Vec::with_capacity(1024);
     loop {
         let reply = match read_line_bounded(&mut reader, &mut buf, MAX_LINE_BYTES) {
@@ -272,12 +525,32 @@ fn client(shared: &Arc<Shared>, peer: Peer, stream: UnixStream) {
                 }
                 let (id, req) = parse_request(&buf);
                 match req {
+                    Ok(Request::SubscribeTelemetry { rate_hz, events }) => {
+                        // The reply goes first, then the stream's lines.
+                        let reply = ok_reply(
+                            id,
+                            json!({"subscribed": {"rate_hz": rate_hz, "events": events}}),
+                        );
+                        if tx.send(encode(&reply)).is_err() {
+                            return;
+                        }
+                        let k = Arc::clone(&kill);
+                        shared.hub.subscribe(
+                            peer.id,
+                            rate_hz,
+                            events,
+                            tx.clone(),
+                            Box::new(move || k.shutdown()),
+                        );
+                        tracing::info!(client = peer.id, rate_hz, events, "telemetry subscribed");
+                        continue;
+                    }
                     Ok(req) => handle(shared, peer, id, req),
                     Err(e) => error_reply(id, e),
                 }
             }
         };
-        if write_reply(&mut out, &reply).is_err() {
+        if tx.send(encode(&reply)).is_err() {
             return;
         }
     }
@@ -319,6 +592,7 @@ fn status(st: &State, peer: Peer) -> Value {
         "runs": st.runs,
         "last_run": st.last_run,
         "estop_latched": st.estop_latched,
+        "tcp_port": st.tcp_port,
     })
 }
 
@@ -401,9 +675,15 @@ fn handle(shared: &Arc<Shared>, peer: Peer, id: Option<Value>, req: Request) -> 
                 json!({"estop_latched": false})
             })
         }
-        Request::SubscribeTelemetry { .. } => {
-            Err("subscribe_telemetry is not implemented yet in this version of maglevd".into())
+        Request::SubscribeTelemetry { .. } => unreachable!("handled by the client's loop"),
+        Request::UnsubscribeTelemetry => {
+            Ok(json!({"unsubscribed": shared.hub.unsubscribe(peer.id)}))
         }
+        Request::Auth { .. } => Err(match peer.tcp {
+            Some(_) => "auth: this connection is already authenticated",
+            None => "auth is for TCP connections; the Unix socket needs none",
+        }
+        .into()),
     };
     match result {
         Ok(v) => ok_reply(id, v),
@@ -455,6 +735,8 @@ fn start(shared: &Arc<Shared>, peer: Peer, procedure: String) -> Result<Value, S
         }
     };
     let control = Arc::new(RunControl::default());
+    let loop_rate_hz = prepared.config.rt_loop.rate_hz;
+    let (tap, tap_reader) = crate::logger::tap(TAP_SAMPLES, TAP_EVENTS);
     {
         let mut st = shared.lock();
         if let Some(slot) = &mut st.run {
@@ -469,7 +751,14 @@ fn start(shared: &Arc<Shared>, peer: Peer, procedure: String) -> Result<Value, S
     let spawned = std::thread::Builder::new()
         .name("maglevd-run".into())
         .spawn(move || {
-            let result = run::execute_controlled(&opts, prepared, None, Some(control));
+            let feeder = Arc::clone(&worker);
+            let telemetry = std::thread::Builder::new()
+                .name("maglevd-telemetry".into())
+                .spawn(move || feeder.hub.feed(tap_reader, loop_rate_hz));
+            let result = run::execute_tapped(&opts, prepared, None, Some(control), Some(tap));
+            if let Ok(t) = telemetry {
+                let _ = t.join();
+            }
             let last = match result {
                 Ok(report) => {
                     let mut j = report.summary_json();
