@@ -99,6 +99,10 @@ enum Cmd {
         /// The TCP clients' token (the file's text, trimmed).
         #[arg(long, value_name = "FILE", requires = "tcp")]
         token_file: Option<PathBuf>,
+        /// Only root and this group's members may take control over the
+        /// Unix socket; everyone else may only observe.
+        #[arg(long, value_name = "NAME")]
+        group: Option<String>,
     },
     /// Sends requests to `maglevd serve` on one connection and prints each
     /// reply line; exits 0 if every reply is ok, 1 at the first refusal, 2
@@ -212,6 +216,7 @@ fn main() -> ExitCode {
             seed,
             tcp,
             token_file,
+            group,
         } => {
             let stop = Arc::new(AtomicBool::new(false));
             for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -227,6 +232,7 @@ fn main() -> ExitCode {
                 seed,
                 tcp_port: tcp,
                 token_file,
+                group,
             };
             let path = opts.socket.clone();
             match maglevd::api::serve(opts, stop) {

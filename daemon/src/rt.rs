@@ -23,7 +23,7 @@ use crate::profile::Ramp;
 use crate::sample::{Condition, Event, EventKind, FailReason, Sample, LATERALS, MAGNETS};
 
 /// What other threads may ask of the loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Command {
     /// Abort the procedure: a controlled landing, then disarm.
     Abort,
@@ -32,7 +32,15 @@ pub enum Command {
     /// The operator's acknowledgement: a reset edge for the interlock latch,
     /// accepted only with every condition clear.
     Acknowledge,
+    /// The operator's gap command for the hold (`set_gap`): `gap_m` for
+    /// `magnet` (1..=6; 0: every magnet), reached along a rate-limited
+    /// [`Ramp`]. Ignored outside the hold and outside [`Plan::set_gap_range`].
+    SetGap { magnet: u8, gap_m: f64 },
 }
+
+/// The fastest an operator's gap change moves the setpoint (m/s): the
+/// ramp's peak rate, well below the lift's (9.8 mm/s in the shipped files).
+pub const SET_GAP_RATE_M_S: f64 = 0.002;
 
 /// The interlock table compiled for the loop (config + parameter file),
 /// plain `Copy` data: limits in SI, debounces in ticks, reactions by fault.
@@ -354,6 +362,14 @@ impl Plan {
 
     /// The earliest time (s from the loop's start) the hold can begin: the
     /// simulated disturbances are scheduled from it.
+    /// The gaps a `set_gap` may ask for in the hold: the parameter file's
+    /// safe band narrowed by the hold's `max_gap_error_m` on each side, so
+    /// that neither the interlock nor the hold's own check can trip.
+    pub fn set_gap_range(&self) -> (f64, f64) {
+        let margin = self.file.hold.max_gap_error_m;
+        (self.min_safe_m + margin, self.max_safe_m - margin)
+    }
+
     pub fn planned_hold_start_s(&self) -> f64 {
         let f = &self.file;
         f.preflight.settle_s + f.arm.duration_s + f.lift.duration_s + f.lift.settle_s
@@ -449,6 +465,10 @@ struct Sequencer {
     stage_failed: bool,
     /// The controller has been started (the lift began).
     lifted: bool,
+    /// The operator's offsets from nominal in the hold (`set_gap`), each
+    /// along its own ramp started at `gap_ramp_start[i]` (a tick).
+    gap_ramp: [Ramp; MAGNETS],
+    gap_ramp_start: [u64; MAGNETS],
 }
 
 /// What the sequencer wants this tick.
@@ -521,7 +541,48 @@ impl Sequencer {
             hold_started_tick: None,
             stage_failed: false,
             lifted: false,
+            gap_ramp: [Ramp {
+                from: 0.0,
+                to: 0.0,
+                duration_s: 0.0,
+            }; MAGNETS],
+            gap_ramp_start: [0; MAGNETS],
         }
+    }
+
+    /// The operator's offset for magnet `i` at `tick`.
+    #[inline]
+    fn gap_offset(&self, i: usize, tick: u64, dt: f64) -> f64 {
+        let t = tick.saturating_sub(self.gap_ramp_start[i]) as f64 * dt;
+        self.gap_ramp[i].at(t)
+    }
+
+    /// A `set_gap`: accepted only in the hold and within the range; the
+    /// new offset is reached along a ramp from where the setpoint is now.
+    /// Returns whether it was accepted.
+    fn set_gap(&mut self, plan: &Plan, magnet: u8, gap_m: f64, tick: u64, dt: f64) -> bool {
+        let (lo, hi) = plan.set_gap_range();
+        if self.stage != StageKind::Hold
+            || !gap_m.is_finite()
+            || !(lo..=hi).contains(&gap_m)
+            || magnet as usize > MAGNETS
+        {
+            return false;
+        }
+        let to = gap_m - plan.nominal_m;
+        for i in 0..MAGNETS {
+            if magnet == 0 || magnet as usize == i + 1 {
+                let from = self.gap_offset(i, tick, dt);
+                self.gap_ramp[i] = Ramp {
+                    from,
+                    to,
+                    duration_s: crate::profile::PEAK_VELOCITY * (to - from).abs()
+                        / SET_GAP_RATE_M_S,
+                };
+                self.gap_ramp_start[i] = tick;
+            }
+        }
+        true
     }
 
     fn enter(&mut self, stage: StageKind, tick: u64, events: &mut EventSink) {
@@ -753,6 +814,9 @@ impl Sequencer {
                 }
                 let prev = self.sp;
                 self.sp = Setpoints::common_gap(plan.nominal_m + offset);
+                for i in 0..MAGNETS {
+                    self.sp.gap_m[i] += self.gap_offset(i, tick, dt);
+                }
                 // Judge the measured gaps against the setpoints they answer.
                 let err = worst(active, &m.magnet_valid, |i| m.gap_m[i] - prev.gap_m[i]);
                 if err.1 > h.max_gap_error_m {
@@ -1030,6 +1094,9 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
                 }
                 Command::EStop => software_estop = true,
                 Command::Acknowledge => ack_request = true,
+                Command::SetGap { magnet, gap_m } => {
+                    let _ = seq.set_gap(&plan, magnet, gap_m, tick, dt);
+                }
             }
         }
         if setup.software_estop_at_tick == Some(tick) {

@@ -435,9 +435,19 @@ pub struct RunControl {
     abort: AtomicBool,
     estop: AtomicBool,
     acknowledge: AtomicBool,
+    /// `set_gap` requests not yet relayed, oldest first.
+    set_gap: std::sync::Mutex<Vec<(u8, f64)>>,
 }
 
 impl RunControl {
+    /// The operator's gap command for the hold ([`Command::SetGap`]):
+    /// `magnet` 1..=6, or 0 for every magnet.
+    pub fn set_gap(&self, magnet: u8, gap_m: f64) {
+        self.set_gap
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push((magnet, gap_m));
+    }
     /// Abort the procedure: a controlled landing ([`Command::Abort`]).
     pub fn abort(&self) {
         self.abort.store(true, Ordering::SeqCst);
@@ -452,6 +462,8 @@ impl RunControl {
     }
     /// The commands asked for since the last call, each once.
     fn take(&self) -> impl Iterator<Item = Command> {
+        let gaps: Vec<(u8, f64)> =
+            std::mem::take(&mut *self.set_gap.lock().unwrap_or_else(|p| p.into_inner()));
         [
             (self.estop.swap(false, Ordering::SeqCst), Command::EStop),
             (self.abort.swap(false, Ordering::SeqCst), Command::Abort),
@@ -462,6 +474,10 @@ impl RunControl {
         ]
         .into_iter()
         .filter_map(|(asked, c)| asked.then_some(c))
+        .chain(
+            gaps.into_iter()
+                .map(|(magnet, gap_m)| Command::SetGap { magnet, gap_m }),
+        )
     }
 }
 

@@ -568,3 +568,139 @@ fn arbitrary_lines_get_error_replies_from_the_live_server() {
         .unwrap();
     assert_ok(&c.borrow_mut().simple("status"));
 }
+
+#[test]
+fn set_gap_in_the_hold_moves_the_gap_and_out_of_range_or_observers_are_refused() {
+    // Paced: the hold lasts 4 s of wall time, long enough to ask in it.
+    let server = Server::start(&[]);
+    let mut sub = server.client();
+    let mut op = server.client();
+    let mut obs = server.client();
+    let set = |g: f64| json!({"v": 1, "req": "set_gap", "gap_m": g});
+    assert_err(&op.req(set(0.0105)), "observe");
+    assert_ok(&op.simple("take_control"));
+    assert_err(&op.req(set(0.0105)), "no run");
+    assert_ok(
+        &sub.req(json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": 50, "events": false})),
+    );
+    assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-centralized"})));
+    // Wait for the hold.
+    loop {
+        let w = sub.next().expect("telemetry");
+        if w["stream"] == json!("telemetry") && w["stage_first"] == json!("hold") {
+            break;
+        }
+    }
+    assert_err(&obs.req(set(0.0105)), "observe");
+    assert_err(&op.req(set(0.03)), "max_safe_m");
+    assert_err(&op.req(set(0.0045)), "min_safe_m");
+    let r = op.req(set(0.0112));
+    assert_ok(&r);
+    // The gaps follow: by the end of the hold they sit near 11.2 mm.
+    let mut last_hold = None;
+    let mut max_step = 0.0f64;
+    let mut prev: Option<f64> = None;
+    loop {
+        let w = sub.next().expect("telemetry");
+        if w["stream"] != json!("telemetry") {
+            continue;
+        }
+        if w["stage"] != json!("hold") {
+            if last_hold.is_some() {
+                break;
+            }
+            continue;
+        }
+        let mean: f64 = w["gap_m"]["max"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|g| g.as_f64().unwrap())
+            .sum::<f64>()
+            / 6.0;
+        if let Some(p) = prev {
+            max_step = max_step.max((mean - p).abs());
+        }
+        prev = Some(mean);
+        last_hold = Some(w);
+    }
+    let last = last_hold.expect("hold windows after the set_gap");
+    for g in last["gap_m"]["min"].as_array().unwrap() {
+        let g = g.as_f64().unwrap();
+        assert!(
+            (0.0109..0.0115).contains(&g),
+            "gap {g} at the hold's end: {last}"
+        );
+    }
+    // Ramped: no 20 ms window moves the gap by more than 0.2 mm.
+    assert!(max_step < 0.0002, "a step of {max_step} m between windows");
+    let end = wait_for_run_end(&mut op);
+    assert_eq!(end["succeeded"], json!(true), "{end}");
+}
+
+/// The name of this process's primary group.
+fn primary_group_name() -> String {
+    // SAFETY: getgrgid's static entry is copied at once.
+    unsafe {
+        let g = libc::getgrgid(libc::getgid());
+        assert!(!g.is_null());
+        std::ffi::CStr::from_ptr((*g).gr_name)
+            .to_string_lossy()
+            .into_owned()
+    }
+}
+
+#[test]
+fn a_configured_group_admits_its_members_to_control() {
+    let group = primary_group_name();
+    let server = Server::start(&["--lockstep", "--group", &group]);
+    let mut c = server.client();
+    assert_eq!(c.simple("status")["you_may_control"], json!(true));
+    assert_ok(&c.simple("take_control"));
+    // A group without our uid refuses us, unless we are root (always admitted);
+    // the rule itself is unit-tested in api::server.
+    // SAFETY: getuid has no preconditions.
+    if unsafe { libc::getuid() } != 0 {
+        let mut other = None;
+        for name in ["root", "daemon", "bin", "sys", "adm", "nogroup"] {
+            if name != group {
+                if let Ok(g) = maglevd::api::lookup_group(name) {
+                    // SAFETY: getgid has no preconditions.
+                    if g.gid != unsafe { libc::getgid() } && g.members.is_empty() {
+                        other = Some(name);
+                        break;
+                    }
+                }
+            }
+        }
+        if let Some(name) = other {
+            let server = Server::start(&["--lockstep", "--group", name]);
+            let mut c = server.client();
+            let r = c.simple("take_control");
+            if r["ok"] == json!(false) {
+                assert_err(&r, name);
+            }
+        }
+    }
+}
+
+#[test]
+fn an_unknown_group_makes_serve_exit_with_one_sentence() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_maglevd"))
+        .arg("serve")
+        .arg("--socket")
+        .arg(dir.path().join("s.sock"))
+        .args(["--group", "no-such-group-maglevd"])
+        .env("RUST_LOG", "off")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("there is no group named `no-such-group-maglevd`"),
+        "{err}"
+    );
+    assert!(!dir.path().join("s.sock").exists());
+}

@@ -12,4 +12,6 @@ pub mod server;
 pub mod telemetry;
 
 pub use protocol::{Request, MAX_LINE_BYTES, VERSION};
-pub use server::{default_socket_path, serve, ServeOptions, MAX_CLIENTS};
+pub use server::{
+    default_socket_path, group_allows, lookup_group, serve, Group, ServeOptions, MAX_CLIENTS,
+};

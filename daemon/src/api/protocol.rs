@@ -14,7 +14,7 @@ pub const VERSION: u64 = 1;
 pub const MAX_LINE_BYTES: usize = 64 * 1024;
 
 /// The requests' names, as `"req"` spells them.
-pub const REQUESTS: [&str; 11] = [
+pub const REQUESTS: [&str; 12] = [
     "status",
     "procedures",
     "take_control",
@@ -26,6 +26,7 @@ pub const REQUESTS: [&str; 11] = [
     "subscribe_telemetry",
     "unsubscribe_telemetry",
     "auth",
+    "set_gap",
 ];
 
 /// A parsed request.
@@ -50,6 +51,11 @@ pub enum Request {
     /// The first line on a TCP connection.
     Auth {
         token: String,
+    },
+    /// The hold's gap command (m), for one magnet (1..=6) or all (`None`).
+    SetGap {
+        gap_m: f64,
+        magnet: Option<u8>,
     },
 }
 
@@ -111,6 +117,20 @@ fn request_of(obj: &Map<String, Value>) -> Result<Request, String> {
             Request::SubscribeTelemetry { rate_hz, events }
         }
         "unsubscribe_telemetry" => Request::UnsubscribeTelemetry,
+        "set_gap" => {
+            let gap_m = match obj.get("gap_m").and_then(Value::as_f64) {
+                Some(g) if g.is_finite() => g,
+                _ => return Err("set_gap needs \"gap_m\": a gap in metres".into()),
+            };
+            let magnet = match obj.get("magnet") {
+                None | Some(Value::Null) => None,
+                Some(v) => match v.as_u64() {
+                    Some(m @ 1..=6) => Some(m as u8),
+                    _ => return Err(format!("\"magnet\" must be 1..=6, not {v}")),
+                },
+            };
+            Request::SetGap { gap_m, magnet }
+        }
         "auth" => match obj.get("token") {
             Some(Value::String(t)) => Request::Auth { token: t.clone() },
             _ => return Err("auth needs \"token\": a string".into()),
@@ -245,6 +265,13 @@ mod tests {
         assert!(parse_request(br#"{"v":1,"req":"start"}"#).1.is_err());
         assert!(parse_request(br#"[1]"#).1.is_err());
         assert_eq!(
+            parse_request(br#"{"v":1,"req":"set_gap","gap_m":0.0105,"magnet":2}"#).1,
+            Ok(Request::SetGap {
+                gap_m: 0.0105,
+                magnet: Some(2)
+            })
+        );
+        assert_eq!(
             parse_request(br#"{"v":1,"req":"subscribe_telemetry","rate_hz":10,"events":false}"#).1,
             Ok(Request::SubscribeTelemetry {
                 rate_hz: 10.0,
@@ -257,6 +284,9 @@ mod tests {
             r#"{"v":1,"req":"subscribe_telemetry","rate_hz":"fast"}"#,
             r#"{"v":1,"req":"subscribe_telemetry","events":1}"#,
             r#"{"v":1,"req":"auth"}"#,
+            r#"{"v":1,"req":"set_gap"}"#,
+            r#"{"v":1,"req":"set_gap","gap_m":"wide"}"#,
+            r#"{"v":1,"req":"set_gap","gap_m":0.01,"magnet":7}"#,
         ] {
             assert!(parse_request(bad.as_bytes()).1.is_err(), "{bad}");
         }

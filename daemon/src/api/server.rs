@@ -49,6 +49,104 @@ pub struct ServeOptions {
     /// clients authenticating with the token in `token_file`.
     pub tcp_port: Option<u16>,
     pub token_file: Option<PathBuf>,
+    /// `--group NAME`: only root and this group's members (primary or
+    /// supplementary) may take control over the Unix socket; others observe.
+    pub group: Option<String>,
+}
+
+/// A group resolved at startup (`getgrnam`): its id and listed members.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Group {
+    pub name: String,
+    pub gid: u32,
+    pub members: Vec<String>,
+}
+
+/// Looks `name` up in the group database; an unknown name is an error
+/// that says so in one sentence.
+pub fn lookup_group(name: &str) -> io::Result<Group> {
+    let bad = || {
+        io::Error::new(
+            io::ErrorKind::NotFound,
+            format!("there is no group named `{name}` on this machine (--group)"),
+        )
+    };
+    let c = std::ffi::CString::new(name).map_err(|_| bad())?;
+    // SAFETY: getgrnam returns null or a pointer to a static entry, read at
+    // once and copied; serve calls this before it starts any thread.
+    unsafe {
+        let g = libc::getgrnam(c.as_ptr());
+        if g.is_null() {
+            return Err(bad());
+        }
+        let mut members = Vec::new();
+        let mut m = (*g).gr_mem;
+        while !m.is_null() && !(*m).is_null() {
+            members.push(std::ffi::CStr::from_ptr(*m).to_string_lossy().into_owned());
+            m = m.add(1);
+        }
+        Ok(Group {
+            name: name.to_string(),
+            gid: (*g).gr_gid,
+            members,
+        })
+    }
+}
+
+/// Whether a Unix peer may hold control under `--group`: root, or the
+/// group among its primary and supplementary groups, or its user name in
+/// the group's member list.
+pub fn group_allows(
+    group: &Group,
+    uid: u32,
+    gid: u32,
+    supplementary: &[u32],
+    user: Option<&str>,
+) -> bool {
+    uid == 0
+        || gid == group.gid
+        || supplementary.contains(&group.gid)
+        || user.is_some_and(|u| group.members.iter().any(|m| m == u))
+}
+
+/// The peer's supplementary groups (Linux SO_PEERGROUPS), empty if refused.
+fn peer_groups(s: &UnixStream) -> Vec<u32> {
+    const SO_PEERGROUPS: libc::c_int = 59;
+    let mut groups = vec![0u32; 256];
+    let mut len = (groups.len() * 4) as libc::socklen_t;
+    // SAFETY: the buffer holds `len` bytes; the kernel writes at most that many.
+    let r = unsafe {
+        libc::getsockopt(
+            s.as_raw_fd(),
+            libc::SOL_SOCKET,
+            SO_PEERGROUPS,
+            groups.as_mut_ptr().cast(),
+            &mut len,
+        )
+    };
+    if r != 0 {
+        return Vec::new();
+    }
+    groups.truncate(len as usize / 4);
+    groups
+}
+
+/// The user name of `uid` (getpwuid_r), if it has one.
+fn user_name(uid: u32) -> Option<String> {
+    let mut buf = vec![0 as libc::c_char; 4096];
+    // SAFETY: a zeroed passwd is valid; getpwuid_r writes into it and `buf`.
+    let mut pw: libc::passwd = unsafe { std::mem::zeroed() };
+    let mut out: *mut libc::passwd = std::ptr::null_mut();
+    let r = unsafe { libc::getpwuid_r(uid, &mut pw, buf.as_mut_ptr(), buf.len(), &mut out) };
+    if r != 0 || out.is_null() || pw.pw_name.is_null() {
+        return None;
+    }
+    // SAFETY: pw_name points into `buf`, NUL-terminated.
+    Some(
+        unsafe { std::ffi::CStr::from_ptr(pw.pw_name) }
+            .to_string_lossy()
+            .into_owned(),
+    )
 }
 
 /// How long a TCP client has to send its `auth` line.
@@ -117,6 +215,8 @@ struct Peer {
     pid: i32,
     /// A TCP client's address (no kernel credentials: uid, gid, pid are null).
     tcp: Option<SocketAddr>,
+    /// Under `--group`: whether this peer may take control.
+    may_control: bool,
 }
 
 impl Peer {
@@ -135,6 +235,8 @@ struct RunSlot {
     started: Instant,
     /// `None` while the files are being prepared.
     control: Option<Arc<RunControl>>,
+    /// What `set_gap` may ask for: (lowest, highest, the text naming them).
+    gap_range: Option<(f64, f64, String)>,
 }
 
 #[derive(Default)]
@@ -157,6 +259,8 @@ struct Shared {
     hub: Hub,
     /// The TCP clients' token.
     token: Option<Vec<u8>>,
+    /// `--group`, resolved.
+    group: Option<Group>,
 }
 
 impl Shared {
@@ -240,6 +344,7 @@ fn token_eq(a: &[u8], b: &[u8]) -> bool {
 /// Serves until `stop` is set (SIGINT/SIGTERM): then a run in progress is
 /// aborted and waited for (its landing), and the socket file removed.
 pub fn serve(opts: ServeOptions, stop: Arc<AtomicBool>) -> io::Result<()> {
+    let group = opts.group.as_deref().map(lookup_group).transpose()?;
     let (token, tcp) = match opts.tcp_port {
         None => (None, None),
         Some(port) => {
@@ -271,6 +376,7 @@ pub fn serve(opts: ServeOptions, stop: Arc<AtomicBool>) -> io::Result<()> {
         }),
         hub: Hub::default(),
         token,
+        group,
     });
     while !stop.load(Ordering::Relaxed) {
         let mut idle = true;
@@ -333,6 +439,13 @@ fn accept(shared: &Arc<Shared>, stream: UnixStream) {
         return;
     }
     let (uid, gid, pid) = peer_cred(&stream).unwrap_or((u32::MAX, u32::MAX, -1));
+    let may_control = match &shared.group {
+        None => true,
+        Some(g) => {
+            group_allows(g, uid, gid, &peer_groups(&stream), None)
+                || group_allows(g, uid, gid, &[], user_name(uid).as_deref())
+        }
+    };
     let stream = Stream::Unix(stream);
     let Ok(reader) = stream.try_clone() else {
         return;
@@ -343,6 +456,7 @@ fn accept(shared: &Arc<Shared>, stream: UnixStream) {
         BufReader::new(reader),
         (uid, gid, pid),
         None,
+        may_control,
     );
 }
 
@@ -391,7 +505,8 @@ fn accept_tcp(shared: &Arc<Shared>, stream: TcpStream, addr: SocketAddr) {
                 }
             }
             let _ = write_reply(&mut out, &ok_reply(None, json!({"authenticated": true})));
-            register(&shared, out, reader, (u32::MAX, u32::MAX, -1), Some(addr));
+            // TCP clients authenticate by the token; the group is a Unix-socket rule.
+            register(&shared, out, reader, (u32::MAX, u32::MAX, -1), Some(addr), true);
         });
 }
 
@@ -401,6 +516,7 @@ fn register(
     reader: BufReader<Stream>,
     (uid, gid, pid): (u32, u32, i32),
     tcp: Option<SocketAddr>,
+    may_control: bool,
 ) {
     let peer = {
         let mut st = shared.lock();
@@ -414,6 +530,7 @@ fn register(
                 gid,
                 pid,
                 tcp,
+                may_control,
             };
             st.clients.insert(peer.id, peer);
             Some(peer)
@@ -593,6 +710,7 @@ fn status(st: &State, peer: Peer) -> Value {
         "last_run": st.last_run,
         "estop_latched": st.estop_latched,
         "tcp_port": st.tcp_port,
+        "you_may_control": peer.may_control,
     })
 }
 
@@ -602,7 +720,15 @@ fn handle(shared: &Arc<Shared>, peer: Peer, id: Option<Value>, req: Request) -> 
         Request::Procedures => procedures(&shared.opts),
         Request::TakeControl => {
             let mut st = shared.lock();
+            let group = shared.group.as_ref().filter(|_| !peer.may_control);
             match st.controller {
+                _ if group.is_some() => Err(format!(
+                    "take_control refused: you may only observe; control is for root and \
+                     the members of the group `{}` (gid {}), and uid {} is not one",
+                    group.map_or("", |g| g.name.as_str()),
+                    group.map_or(0, |g| g.gid),
+                    peer.uid
+                )),
                 Some(c) if c != peer.id => Err(format!(
                     "control is held by {}; it must release_control first",
                     holder_text(&st, c)
@@ -675,6 +801,36 @@ fn handle(shared: &Arc<Shared>, peer: Peer, id: Option<Value>, req: Request) -> 
                 json!({"estop_latched": false})
             })
         }
+        Request::SetGap { gap_m, magnet } => {
+            let st = shared.lock();
+            require_control(&st, peer, "set_gap").and_then(|()| match &st.run {
+                Some(RunSlot {
+                    control: Some(c),
+                    gap_range: Some((lo, hi, why)),
+                    ..
+                }) => {
+                    if gap_m < *lo {
+                        Err(format!(
+                            "set_gap refused: {gap_m} m is below the lower limit {lo} m ({why})"
+                        ))
+                    } else if gap_m > *hi {
+                        Err(format!(
+                            "set_gap refused: {gap_m} m is above the upper limit {hi} m ({why})"
+                        ))
+                    } else {
+                        c.set_gap(magnet.unwrap_or(0), gap_m);
+                        tracing::info!(client = peer.id, gap_m, ?magnet, "set_gap");
+                        Ok(json!({
+                            "set_gap": {"gap_m": gap_m, "magnet": magnet},
+                            "applies": "in the hold only (ignored in other stages), ramped",
+                            "rate_m_s": crate::rt::SET_GAP_RATE_M_S,
+                        }))
+                    }
+                }
+                Some(_) => Err("the run is still being prepared; try again".into()),
+                None => Err("set_gap: no run in progress".into()),
+            })
+        }
         Request::SubscribeTelemetry { .. } => unreachable!("handled by the client's loop"),
         Request::UnsubscribeTelemetry => {
             Ok(json!({"unsubscribed": shared.hub.unsubscribe(peer.id)}))
@@ -718,6 +874,7 @@ fn start(shared: &Arc<Shared>, peer: Peer, procedure: String) -> Result<Value, S
             started_by: peer.id,
             started: Instant::now(),
             control: None,
+            gap_range: None,
         });
     }
     let o = &shared.opts;
@@ -741,6 +898,18 @@ fn start(shared: &Arc<Shared>, peer: Peer, procedure: String) -> Result<Value, S
         let mut st = shared.lock();
         if let Some(slot) = &mut st.run {
             slot.control = Some(Arc::clone(&control));
+            let plan = crate::rt::Plan::new(&prepared.procedure.file.value, &prepared.params);
+            let (lo, hi) = plan.set_gap_range();
+            let margin = plan.file.hold.max_gap_error_m;
+            slot.gap_range = Some((
+                lo,
+                hi,
+                format!(
+                    "the limits are gap.min_safe_m {} + hold.max_gap_error_m {margin} = {lo} m \
+                     and gap.max_safe_m {} - hold.max_gap_error_m {margin} = {hi} m",
+                    plan.min_safe_m, plan.max_safe_m
+                ),
+            ));
             // An e-stop pressed while the files were read stops this run at once.
             if st.estop_latched {
                 control.estop();
@@ -784,5 +953,53 @@ fn start(shared: &Arc<Shared>, peer: Peer, procedure: String) -> Result<Value, S
             shared.lock().run = None;
             Err(format!("start failed: cannot spawn the run's thread: {e}"))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_group_rule_admits_root_members_and_no_one_else() {
+        let g = Group {
+            name: "bench".into(),
+            gid: 4242,
+            members: vec!["ada".into()],
+        };
+        assert!(group_allows(&g, 0, 0, &[], None), "root");
+        assert!(group_allows(&g, 1000, 4242, &[], None), "primary group");
+        assert!(
+            group_allows(&g, 1000, 100, &[27, 4242], None),
+            "supplementary"
+        );
+        assert!(
+            group_allows(&g, 1000, 100, &[], Some("ada")),
+            "listed member"
+        );
+        assert!(!group_allows(&g, 1000, 100, &[27], Some("bob")), "outsider");
+        assert!(!group_allows(&g, 1000, 100, &[], None), "outsider, no name");
+    }
+
+    #[test]
+    fn group_lookup_finds_our_primary_group_and_names_an_unknown_one() {
+        // SAFETY: getgid has no preconditions; getgrgid's static entry is copied at once.
+        let (gid, name) = unsafe {
+            let gid = libc::getgid();
+            let g = libc::getgrgid(gid);
+            assert!(!g.is_null(), "our primary group has an entry");
+            (
+                gid,
+                std::ffi::CStr::from_ptr((*g).gr_name)
+                    .to_string_lossy()
+                    .into_owned(),
+            )
+        };
+        assert_eq!(lookup_group(&name).unwrap().gid, gid);
+        let e = lookup_group("no-such-group-maglevd").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "there is no group named `no-such-group-maglevd` on this machine (--group)"
+        );
     }
 }

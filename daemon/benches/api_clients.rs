@@ -1,0 +1,198 @@
+//! The operator API's cost to the loop: six-centralized, paced, under an
+//! in-process `maglevd serve`, once with no telemetry subscribers (the
+//! operator only) and once with 16 clients (the most the server takes)
+//! subscribed at 100 Hz each. Prints the loop's p99.9 compute time per tick
+//! (the run report's `compute_ns`) side by side with the telemetry lines
+//! each client received.
+//!
+//! Goal: p99.9 with 16 clients no more than a few percent worse than with none.
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use serde_json::{json, Value};
+
+const PROCEDURE: &str = "six-centralized";
+const CLIENTS: usize = 16;
+const RATE_HZ: f64 = 100.0;
+
+struct Conn {
+    out: UnixStream,
+    reader: BufReader<UnixStream>,
+}
+
+impl Conn {
+    fn open(socket: &Path) -> Conn {
+        let s = UnixStream::connect(socket).expect("connect");
+        s.set_read_timeout(Some(Duration::from_secs(120))).unwrap();
+        Conn {
+            out: s.try_clone().unwrap(),
+            reader: BufReader::new(s),
+        }
+    }
+    fn line(&mut self) -> Value {
+        let mut l = String::new();
+        let n = self.reader.read_line(&mut l).expect("a line");
+        assert!(n > 0, "the server closed the connection");
+        serde_json::from_str(&l).expect("JSON")
+    }
+    fn send(&mut self, v: Value) {
+        let mut l = v.to_string();
+        l.push('\n');
+        self.out.write_all(l.as_bytes()).expect("write");
+    }
+    /// Sends a request and returns its reply, skipping (and counting) stream lines.
+    fn req(&mut self, v: Value, telemetry: &mut u64) -> Value {
+        self.send(v);
+        loop {
+            let l = self.line();
+            match l["stream"].as_str() {
+                Some("telemetry") => *telemetry += 1,
+                Some(_) => {}
+                None => return l,
+            }
+        }
+    }
+    fn subscribe(&mut self) {
+        let mut n = 0;
+        let r = self.req(
+            json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": RATE_HZ, "events": true}),
+            &mut n,
+        );
+        assert_eq!(r["ok"], json!(true), "{r}");
+    }
+    /// Telemetry lines until the run's `finished` event.
+    fn count_until_finished(&mut self, mut n: u64) -> u64 {
+        loop {
+            let l = self.line();
+            match l["stream"].as_str() {
+                Some("telemetry") => n += 1,
+                Some("event") if l["event"] == json!("finished") => return n,
+                _ => {}
+            }
+        }
+    }
+}
+
+struct Case {
+    compute_p999_ns: u64,
+    compute_p99_ns: u64,
+    overruns: u64,
+    lines: Vec<u64>,
+}
+
+fn run_case(socket: &Path, subscribers: usize, runs_before: u64) -> Case {
+    let mut op = Conn::open(socket);
+    let mut dummy = 0;
+    if subscribers > 0 {
+        op.subscribe();
+    }
+    let r = op.req(json!({"v": 1, "req": "take_control"}), &mut dummy);
+    assert_eq!(r["ok"], json!(true), "{r}");
+    let others: Vec<_> = (1..subscribers)
+        .map(|_| {
+            let mut c = Conn::open(socket);
+            c.subscribe();
+            std::thread::spawn(move || c.count_until_finished(0))
+        })
+        .collect();
+    let mut own = 0;
+    let r = op.req(
+        json!({"v": 1, "req": "start", "procedure": PROCEDURE}),
+        &mut own,
+    );
+    assert_eq!(r["ok"], json!(true), "{r}");
+    let mut lines = Vec::new();
+    if subscribers > 0 {
+        lines.push(op.count_until_finished(own));
+    }
+    lines.extend(others.into_iter().map(|t| t.join().expect("client")));
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let last = loop {
+        let s = op.req(json!({"v": 1, "req": "status"}), &mut dummy);
+        if s["run"].is_null() && s["runs"].as_u64() > Some(runs_before) {
+            break s["last_run"].clone();
+        }
+        assert!(Instant::now() < deadline, "the run never ended");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(last["succeeded"], json!(true), "{last}");
+    Case {
+        compute_p999_ns: last["compute_ns"]["p999"].as_u64().unwrap(),
+        compute_p99_ns: last["compute_ns"]["p99"].as_u64().unwrap(),
+        overruns: last["overruns"].as_u64().unwrap_or(0),
+        lines,
+    }
+}
+
+fn main() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = std::fs::read_to_string(manifest.join("maglevd.toml"))
+        .expect("shipped config")
+        .replace(
+            "\"../calibration",
+            &format!("\"{}", manifest.join("../calibration").display()),
+        )
+        // A shared bench machine is no real-time host: overruns are counted, not fatal.
+        .replace(
+            "max_consecutive_overruns = 10",
+            "max_consecutive_overruns = 1000000000",
+        );
+    let config_path = dir.path().join("maglevd.toml");
+    std::fs::write(&config_path, config).expect("config");
+    let socket: PathBuf = dir.path().join("maglevd.sock");
+    let stop = Arc::new(AtomicBool::new(false));
+    let opts = maglevd::api::ServeOptions {
+        socket: socket.clone(),
+        config: Some(config_path),
+        log_dir: Some(dir.path().to_path_buf()),
+        lockstep: false,
+        seed: 1,
+        tcp_port: None,
+        token_file: None,
+        group: None,
+    };
+    let server = {
+        let stop = Arc::clone(&stop);
+        std::thread::spawn(move || maglevd::api::serve(opts, stop))
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while UnixStream::connect(&socket).is_err() {
+        assert!(Instant::now() < deadline, "the server never listened");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let quiet = run_case(&socket, 0, 0);
+    let busy = run_case(&socket, CLIENTS, 1);
+    stop.store(true, Ordering::Relaxed);
+    let _ = server.join();
+
+    let us = |ns: u64| ns as f64 / 1000.0;
+    let worse = (busy.compute_p999_ns as f64 / quiet.compute_p999_ns.max(1) as f64 - 1.0) * 100.0;
+    let (lo, hi) = (
+        busy.lines.iter().min().copied().unwrap_or(0),
+        busy.lines.iter().max().copied().unwrap_or(0),
+    );
+    println!("api clients ({PROCEDURE}, paced, in-process serve):");
+    println!(
+        "  no clients:            compute p99 {:7.2} us  p99.9 {:7.2} us  overruns {:5}  telemetry lines per client: -",
+        us(quiet.compute_p99_ns),
+        us(quiet.compute_p999_ns),
+        quiet.overruns
+    );
+    println!(
+        "  {CLIENTS} clients at {RATE_HZ} Hz: compute p99 {:7.2} us  p99.9 {:7.2} us  overruns {:5}  telemetry lines per client: {lo}..{hi} ({:?})",
+        us(busy.compute_p99_ns),
+        us(busy.compute_p999_ns),
+        busy.overruns,
+        busy.lines
+    );
+    println!(
+        "  p99.9 with {CLIENTS} clients: {worse:+.1} % vs none   (goal: no more than a few percent worse with {CLIENTS} clients) {}",
+        if worse <= 5.0 { "met" } else { "NOT MET" }
+    );
+}
