@@ -479,6 +479,14 @@ struct StageOutput {
     current_scale: f64,
 }
 
+/// A stage's exit condition this tick, how long it must hold, and the stage's timeout.
+#[derive(Debug, Clone, Copy)]
+struct Settle {
+    passed: bool,
+    settle_s: f64,
+    timeout_s: f64,
+}
+
 /// The first condition that fails among the checks, with magnet and value.
 struct Check {
     condition: Condition,
@@ -663,6 +671,26 @@ impl Sequencer {
     }
 
     /// Whether `ok` has held for `need_s` (tracking the start of the run of ticks).
+    /// Moves on to `next` once the stage's exit condition has held for its
+    /// settle time, or fails the stage with `check` when its timeout comes first.
+    #[allow(clippy::too_many_arguments)]
+    fn settle_or_time_out(
+        &mut self,
+        s: Settle,
+        check: Option<Check>,
+        next: StageKind,
+        t: f64,
+        tick: u64,
+        dt: f64,
+        events: &mut EventSink,
+    ) {
+        if self.held_for(s.passed, tick, dt, s.settle_s) {
+            self.start(next, tick, events);
+        } else if t >= s.timeout_s {
+            self.fail(tick, FailReason::Timeout, check, events);
+        }
+    }
+
     fn held_for(&mut self, ok: bool, tick: u64, dt: f64, need_s: f64) -> bool {
         if !ok {
             self.holding_since = None;
@@ -749,11 +777,13 @@ impl Sequencer {
                         p.lateral_max_m,
                     ),
                 ]);
-                if self.held_for(check.is_none(), tick, dt, p.settle_s) {
-                    self.start(StageKind::Arm, tick, events);
-                } else if t >= p.timeout_s {
-                    self.fail(tick, FailReason::Timeout, check, events);
-                }
+                let passed = check.is_none();
+                let hold = Settle {
+                    passed,
+                    settle_s: p.settle_s,
+                    timeout_s: p.timeout_s,
+                };
+                self.settle_or_time_out(hold, check, StageKind::Arm, t, tick, dt, events);
             }
             StageKind::Arm => {
                 out.enable = true;
@@ -787,18 +817,27 @@ impl Sequencer {
                 self.sp = Setpoints::common_gap(plan.lift.at(t));
                 if t + 1e-9 >= l.duration_s {
                     let err = worst(active, &m.magnet_valid, |i| m.gap_m[i] - plan.nominal_m);
-                    let ok = err.1 <= l.settle_tolerance_m;
-                    if self.held_for(ok, tick, dt, l.settle_s) {
-                        self.start(StageKind::Hold, tick, events);
-                    } else if t >= l.timeout_s {
-                        let check = Check {
-                            condition: Condition::GapsSettled,
-                            magnet: err.0,
-                            value: err.1,
-                            limit: l.settle_tolerance_m,
-                        };
-                        self.fail(tick, FailReason::Timeout, Some(check), events);
-                    }
+                    let check = Check {
+                        condition: Condition::GapsSettled,
+                        magnet: err.0,
+                        value: err.1,
+                        limit: l.settle_tolerance_m,
+                    };
+                    let passed = err.1 <= l.settle_tolerance_m;
+                    let hold = Settle {
+                        passed,
+                        settle_s: l.settle_s,
+                        timeout_s: l.timeout_s,
+                    };
+                    self.settle_or_time_out(
+                        hold,
+                        Some(check),
+                        StageKind::Hold,
+                        t,
+                        tick,
+                        dt,
+                        events,
+                    );
                 }
             }
             StageKind::Hold => {
@@ -849,17 +888,27 @@ impl Sequencer {
                     let low = worst(active, &m.magnet_valid, |i| {
                         (plan.resting_m - d.landed_tolerance_m - m.gap_m[i]).max(0.0)
                     });
-                    if self.held_for(low.1 <= 0.0, tick, dt, d.settle_s) {
-                        self.start(StageKind::Disarm, tick, events);
-                    } else if t >= d.timeout_s {
-                        let check = Check {
-                            condition: Condition::GapsLanded,
-                            magnet: low.0,
-                            value: low.1,
-                            limit: d.landed_tolerance_m,
-                        };
-                        self.fail(tick, FailReason::Timeout, Some(check), events);
-                    }
+                    let check = Check {
+                        condition: Condition::GapsLanded,
+                        magnet: low.0,
+                        value: low.1,
+                        limit: d.landed_tolerance_m,
+                    };
+                    let passed = low.1 <= 0.0;
+                    let hold = Settle {
+                        passed,
+                        settle_s: d.settle_s,
+                        timeout_s: d.timeout_s,
+                    };
+                    self.settle_or_time_out(
+                        hold,
+                        Some(check),
+                        StageKind::Disarm,
+                        t,
+                        tick,
+                        dt,
+                        events,
+                    );
                 }
             }
             StageKind::Disarm => {
