@@ -164,6 +164,18 @@ impl Drop for LoggerHandle {
     }
 }
 
+/// A JSON channel on `topic` with a JSON Schema named `title` (an object of
+/// `properties`), as Foxglove and the official readers expect.
+fn add_json_channel<W: std::io::Write + std::io::Seek>(
+    writer: &mut Writer<W>,
+    title: &str,
+    topic: &str,
+    properties: Value,
+) -> Result<u16, mcap::McapError> {
+    let schema = writer.add_schema(title, "jsonschema", &json_schema(title, properties))?;
+    writer.add_channel(schema, topic, "json", &BTreeMap::new())
+}
+
 fn json_schema(title: &str, properties: Value) -> Vec<u8> {
     serde_json::to_vec(&json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -227,70 +239,40 @@ impl Log {
         let sample = writer
             .add_channel(sample_schema, SAMPLE_TOPIC, "cdr", &meta)
             .map_err(e)?;
-        let stage_schema = writer
-            .add_schema(
-                "maglevd.StageChange",
-                "jsonschema",
-                &json_schema(
-                    "maglevd.StageChange",
-                    json!({
+        let stage = add_json_channel(&mut writer, "maglevd.StageChange", STAGE_TOPIC, json!({
                         "tick": {"type": "integer"}, "time_s": {"type": "number"},
                         "event": {"type": "string", "enum": ["stage_entered", "stage_completed", "stage_failed"]},
                         "stage": {"type": "string"}, "controlled_landing": {"type": "boolean"},
                         "reason": {"type": "string"}, "condition": {"type": "string"},
                         "magnet": {"type": "integer"}, "value": {"type": "number"}, "limit": {"type": "number"}
-                    }),
-                ),
-            )
-            .map_err(e)?;
-        let stage = writer
-            .add_channel(stage_schema, STAGE_TOPIC, "json", &meta)
-            .map_err(e)?;
-        let event_schema = writer
-            .add_schema(
-                "maglevd.Event",
-                "jsonschema",
-                &json_schema(
-                    "maglevd.Event",
-                    json!({
-                        "tick": {"type": "integer"}, "time_s": {"type": "number"},
-                        "event": {"type": "string"}, "fault": {"type": "string"},
-                        "reaction": {"type": "string"}, "magnet": {"type": "integer"},
-                        "value": {"type": "number"}, "succeeded": {"type": "boolean"}
-                    }),
-                ),
-            )
-            .map_err(e)?;
-        let events = writer
-            .add_channel(event_schema, EVENTS_TOPIC, "json", &meta)
-            .map_err(e)?;
-        let dropout_schema = writer
-            .add_schema(
-                "maglevd.Dropout",
-                "jsonschema",
-                &json_schema(
-                    "maglevd.Dropout",
-                    json!({"first_tick": {"type": "integer"}, "count": {"type": "integer"}}),
-                ),
-            )
-            .map_err(e)?;
-        let dropouts = writer
-            .add_channel(dropout_schema, DROPOUTS_TOPIC, "json", &meta)
-            .map_err(e)?;
-        let summary_schema = writer
-            .add_schema(
-                "maglevd.RunSummary",
-                "jsonschema",
-                &json_schema(
-                    "maglevd.RunSummary",
-                    json!({"procedure": {"type": "string"}, "succeeded": {"type": "boolean"},
+                    })).map_err(e)?;
+        let events = add_json_channel(
+            &mut writer,
+            "maglevd.Event",
+            EVENTS_TOPIC,
+            json!({
+                "tick": {"type": "integer"}, "time_s": {"type": "number"},
+                "event": {"type": "string"}, "fault": {"type": "string"},
+                "reaction": {"type": "string"}, "magnet": {"type": "integer"},
+                "value": {"type": "number"}, "succeeded": {"type": "boolean"}
+            }),
+        )
+        .map_err(e)?;
+        let dropouts = add_json_channel(
+            &mut writer,
+            "maglevd.Dropout",
+            DROPOUTS_TOPIC,
+            json!({"first_tick": {"type": "integer"}, "count": {"type": "integer"}}),
+        )
+        .map_err(e)?;
+        let summary = add_json_channel(
+            &mut writer,
+            "maglevd.RunSummary",
+            SUMMARY_TOPIC,
+            json!({"procedure": {"type": "string"}, "succeeded": {"type": "boolean"},
                            "stages": {"type": "array"}, "log": {"type": "string"}}),
-                ),
-            )
-            .map_err(e)?;
-        let summary = writer
-            .add_channel(summary_schema, SUMMARY_TOPIC, "json", &meta)
-            .map_err(e)?;
+        )
+        .map_err(e)?;
 
         let e = |e: mcap::McapError| format!("cannot record the run's files: {e}");
         writer

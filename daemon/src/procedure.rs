@@ -504,6 +504,14 @@ fn check_test_input(
         );
     };
     let nyquist = params.sensors.sample_rate_hz / 2.0;
+    let frequency = |c: &mut Checker, field: &str, v: f64| {
+        c.require(
+            v.is_finite() && v > 0.0 && v < nyquist,
+            &format!("{f}.{field}"),
+            v,
+            "must be above zero and below half the loop rate",
+        );
+    };
     match *t {
         TestInput::GapStep {
             amplitude_m,
@@ -525,12 +533,7 @@ fn check_test_input(
             duration_s,
         } => {
             gap_amplitude(c, amplitude_m);
-            c.require(
-                freq_hz.is_finite() && freq_hz > 0.0 && freq_hz < nyquist,
-                &format!("{f}.freq_hz"),
-                freq_hz,
-                "must be above zero and below half the loop rate",
-            );
+            frequency(c, "freq_hz", freq_hz);
             within(c, "duration_s", start_s, duration_s);
         }
         TestInput::Chirp {
@@ -541,14 +544,8 @@ fn check_test_input(
             duration_s,
         } => {
             gap_amplitude(c, amplitude_m);
-            for (field, v) in [("start_hz", start_hz), ("end_hz", end_hz)] {
-                c.require(
-                    v.is_finite() && v > 0.0 && v < nyquist,
-                    &format!("{f}.{field}"),
-                    v,
-                    "must be above zero and below half the loop rate",
-                );
-            }
+            frequency(c, "start_hz", start_hz);
+            frequency(c, "end_hz", end_hz);
             within(c, "duration_s", start_s, duration_s);
         }
         TestInput::WindGust {
@@ -579,12 +576,7 @@ fn check_test_input(
             duration_s,
         } => {
             gap_amplitude(c, amplitude_m);
-            c.require(
-                freq_hz.is_finite() && freq_hz > 0.0 && freq_hz < nyquist,
-                &format!("{f}.freq_hz"),
-                freq_hz,
-                "must be above zero and below half the loop rate",
-            );
+            frequency(c, "freq_hz", freq_hz);
             within(c, "duration_s", start_s, duration_s);
         }
         TestInput::PayloadStep { mass_kg, start_s } => {

@@ -286,7 +286,9 @@ fn loopback_board(dev: &Device, c: &mut Checks) -> Result<(), String> {
     let mut count = 0;
     for ch in 0..n {
         for v in [-9.5, -2.345, 0.0, 1.0, 7.77] {
-            let mut w = aor.from_phys(v).unwrap();
+            let mut w = aor
+                .from_phys(v)
+                .ok_or_else(|| format!("device `{}`: {v} V is outside the AO range", dev.name))?;
             let mut r = 0u32;
             if insn(dev, ffi::INSN_WRITE, ao, ch, &mut w) != 1
                 || insn(dev, ffi::INSN_READ, ai, ch, &mut r) != 1
@@ -313,8 +315,9 @@ fn loopback_board(dev: &Device, c: &mut Checks) -> Result<(), String> {
     c.check(worst <= 1, format!("device `{}`: {count} AO writes on {n} channels read back through the AI loopback within {worst} code(s)", dev.name));
     // Leave the outputs at 0 V.
     for ch in 0..n {
-        let mut w = aor.from_phys(0.0).unwrap();
-        insn(dev, ffi::INSN_WRITE, ao, ch, &mut w);
+        if let Some(mut w) = aor.from_phys(0.0) {
+            insn(dev, ffi::INSN_WRITE, ao, ch, &mut w);
+        }
     }
     Ok(())
 }
