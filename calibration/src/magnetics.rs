@@ -23,12 +23,16 @@ pub struct MagnetModel {
     inductance_coeff: f64,
     /// mu0 N / 2: the prefactor of Eq. 4.25 (T m / A).
     flux_coeff: f64,
+    /// 2 / (pi W_m): the fringing term 2z/(pi W) of Eq. 2.20-2.21 per metre of gap (1/m).
+    fringe_per_gap: f64,
     /// Pole width W_m (m).
     pub pole_width_m: f64,
     /// Pole face area A = L_m W_m (m^2), Eq. 2.56.
     pub pole_area_m2: f64,
     /// The flux density the iron saturates at (T).
     pub saturation_flux_density_t: f64,
+    /// Its reciprocal (1/T): the hot path multiplies.
+    inv_saturation_flux_density_t: f64,
 }
 
 /// How far (relative gap change, and change of y/z) [`MagnetModel::at_near`]
@@ -38,14 +42,31 @@ pub const ANCHOR_REACH: f64 = 1e-2;
 pub const ANCHOR_REFRESH: f64 = 1e-3;
 
 /// `ln(1 + x)` for |x| <= 1e-2 by its series to x^6 (error below 2e-15).
+/// Coefficients as constants: multiplications only (a division costs as
+/// much as a dozen of them).
+#[inline(always)]
 fn ln1p_small(x: f64) -> f64 {
-    x * (1.0 - x * (0.5 - x * (1.0 / 3.0 - x * (0.25 - x * (0.2 - x / 6.0)))))
+    x * (1.0 - x * (0.5 - x * (1.0 / 3.0 - x * (0.25 - x * (0.2 - x * (1.0 / 6.0))))))
 }
 
 /// `atan(x)` for |x| <= 1e-2 by its series to x^7 (error below 1e-18).
+#[inline(always)]
 fn atan_small(x: f64) -> f64 {
     let x2 = x * x;
-    x * (1.0 - x2 * (1.0 / 3.0 - x2 * (0.2 - x2 / 7.0)))
+    x * (1.0 - x2 * (1.0 / 3.0 - x2 * (0.2 - x2 * (1.0 / 7.0))))
+}
+
+/// `(1 + x)^(-1/8)` in the operating range (x = (B / B_sat)^8 below 1e-2,
+/// B < 0.9 B_sat): the binomial series to x^4, exact to 4e-12.
+#[inline]
+fn saturation_series(r8: f64) -> f64 {
+    1.0 - r8 * (1.0 / 8.0 - r8 * (9.0 / 128.0 - r8 * (51.0 / 1024.0 - r8 * 1275.0 / 32768.0)))
+}
+
+/// `(1 + x)^(-1/8)` by three square roots.
+#[inline]
+fn saturation_exact(r8: f64) -> f64 {
+    1.0 / (1.0 + r8).sqrt().sqrt().sqrt()
 }
 
 /// The transcendental terms of the laws at one (gap, offset).
@@ -66,6 +87,106 @@ pub struct MagnetAnchor {
     terms: LawTerms,
     inv_one_plus_w2: f64,
 }
+
+/// `N` magnets' anchors, one array per term, so that [`MagnetModel::points_near`]
+/// runs over all of them in straight loops the compiler vectorizes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AnchorBank<const N: usize> {
+    gap_m: [f64; N],
+    inv_gap: [f64; N],
+    w: [f64; N],
+    atan_w: [f64; N],
+    ln1p_w2: [f64; N],
+    ln_gap: [f64; N],
+    inv_one_plus_w2: [f64; N],
+}
+
+impl<const N: usize> AnchorBank<N> {
+    /// Every slot holding `anchor`.
+    pub fn filled(anchor: &MagnetAnchor) -> Self {
+        let mut bank = Self {
+            gap_m: [0.0; N],
+            inv_gap: [0.0; N],
+            w: [0.0; N],
+            atan_w: [0.0; N],
+            ln1p_w2: [0.0; N],
+            ln_gap: [0.0; N],
+            inv_one_plus_w2: [0.0; N],
+        };
+        for i in 0..N {
+            bank.set(i, anchor);
+        }
+        bank
+    }
+
+    /// Slot `i`'s anchor.
+    #[inline]
+    pub fn get(&self, i: usize) -> MagnetAnchor {
+        MagnetAnchor {
+            terms: LawTerms {
+                gap_m: self.gap_m[i],
+                inv_gap: self.inv_gap[i],
+                w: self.w[i],
+                atan_w: self.atan_w[i],
+                ln1p_w2: self.ln1p_w2[i],
+                ln_gap: self.ln_gap[i],
+            },
+            inv_one_plus_w2: self.inv_one_plus_w2[i],
+        }
+    }
+
+    /// Puts `anchor` into slot `i`.
+    #[inline]
+    pub fn set(&mut self, i: usize, anchor: &MagnetAnchor) {
+        let t = &anchor.terms;
+        self.gap_m[i] = t.gap_m;
+        self.inv_gap[i] = t.inv_gap;
+        self.w[i] = t.w;
+        self.atan_w[i] = t.atan_w;
+        self.ln1p_w2[i] = t.ln1p_w2;
+        self.ln_gap[i] = t.ln_gap;
+        self.inv_one_plus_w2[i] = anchor.inv_one_plus_w2;
+    }
+}
+
+/// The laws' factors at `N` points, one array per factor (the fields of
+/// [`MagnetPoint`], plus 1 / z).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointBank<const N: usize> {
+    pub inv_gap: [f64; N],
+    pub inv_gap2: [f64; N],
+    pub rho: [f64; N],
+    pub epsilon: [f64; N],
+    pub bracket_over_gap: [f64; N],
+    pub inductance_h: [f64; N],
+}
+
+impl<const N: usize> PointBank<N> {
+    /// Point `i`.
+    #[inline]
+    pub fn get(&self, i: usize) -> MagnetPoint {
+        MagnetPoint {
+            inv_gap2: self.inv_gap2[i],
+            rho: self.rho[i],
+            epsilon: self.epsilon[i],
+            bracket_over_gap: self.bracket_over_gap[i],
+            inductance_h: self.inductance_h[i],
+        }
+    }
+
+    #[inline]
+    fn set(&mut self, i: usize, terms: &LawTerms, point: &MagnetPoint) {
+        self.inv_gap[i] = terms.inv_gap;
+        self.inv_gap2[i] = point.inv_gap2;
+        self.rho[i] = point.rho;
+        self.epsilon[i] = point.epsilon;
+        self.bracket_over_gap[i] = point.bracket_over_gap;
+        self.inductance_h[i] = point.inductance_h;
+    }
+}
+
+/// Below this `(B / B_sat)^8` [`MagnetModel::saturation_factor`] takes its series.
+const SATURATION_SERIES_BELOW: f64 = 1e-2;
 
 /// The terms of the laws at one (gap, offset), from [`MagnetModel::at`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -89,9 +210,11 @@ impl MagnetModel {
             force_coeff: mu_n2 * p.pole_length_m * p.pole_width_m / 4.0,
             inductance_coeff: mu_n2 * p.pole_length_m / 2.0,
             flux_coeff: p.mu0 * p.turns / 2.0,
+            fringe_per_gap: 2.0 / (PI * p.pole_width_m),
             pole_width_m: p.pole_width_m,
             pole_area_m2: p.pole_length_m * p.pole_width_m,
             saturation_flux_density_t: p.saturation_flux_density_t,
+            inv_saturation_flux_density_t: 1.0 / p.saturation_flux_density_t,
         }
     }
 
@@ -162,6 +285,40 @@ impl MagnetModel {
         }
     }
 
+    /// [`Self::at_near`] at `N` points, point i near anchor i: the series for
+    /// all of them in one branch-free (vectorizable) pass, then the exact laws
+    /// for any point out of its anchor's reach. Point by point the same
+    /// numbers as [`Self::at_near`].
+    #[inline(always)]
+    pub fn points_near<const N: usize>(
+        &self,
+        anchors: &AnchorBank<N>,
+        gap_m: &[f64; N],
+        lateral_m: &[f64; N],
+    ) -> PointBank<N> {
+        let mut bank = PointBank {
+            inv_gap: [0.0; N],
+            inv_gap2: [0.0; N],
+            rho: [0.0; N],
+            epsilon: [0.0; N],
+            bracket_over_gap: [0.0; N],
+            inductance_h: [0.0; N],
+        };
+        let mut in_reach = [true; N];
+        for i in 0..N {
+            let (terms, reach) = self.terms_near(&anchors.get(i), gap_m[i], lateral_m[i]);
+            bank.set(i, &terms, &self.point(&terms));
+            in_reach[i] = reach;
+        }
+        for i in 0..N {
+            if !in_reach[i] {
+                let terms = self.terms(gap_m[i], lateral_m[i]);
+                bank.set(i, &terms, &self.point(&terms));
+            }
+        }
+        bank
+    }
+
     /// Whether `anchor` is still close enough to (z, y) to serve the steps to come.
     pub fn anchor_is_fresh(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> bool {
         let r = (gap_m - a.terms.gap_m) * a.terms.inv_gap;
@@ -172,7 +329,7 @@ impl MagnetModel {
     /// Every law's gap- and offset-dependent factor from the terms.
     #[inline]
     pub fn point(&self, t: &LawTerms) -> MagnetPoint {
-        let fringe = 2.0 * t.gap_m / (PI * self.pole_width_m);
+        let fringe = self.fringe_per_gap * t.gap_m;
         // The bracket of Eq. 2.31 / 4.25: 1 + 2z/(pi W) [1 + ln(1 + w^2)/2 - w atan w].
         let w_atan_w = t.w * t.atan_w;
         let bracket = 1.0 + fringe * (1.0 + 0.5 * t.ln1p_w2 - w_atan_w);
@@ -260,19 +417,39 @@ impl MagnetModel {
     /// force (which goes as B^2, Eq. 2.57) by its square.
     #[inline]
     pub fn saturation_factor(&self, flux_density_t: f64) -> f64 {
-        let r = flux_density_t / self.saturation_flux_density_t;
+        let r8 = self.saturation_ratio8(flux_density_t);
+        if r8 < SATURATION_SERIES_BELOW {
+            saturation_series(r8)
+        } else {
+            saturation_exact(r8)
+        }
+    }
+
+    /// [`Self::saturation_factor`] of `N` flux densities: the series for all
+    /// in one vectorizable pass, the exact form for any beyond its range.
+    #[inline(always)]
+    pub fn saturation_factors<const N: usize>(&self, flux_density_t: &[f64; N]) -> [f64; N] {
+        let mut r8 = [0.0; N];
+        let mut factor = [0.0; N];
+        for i in 0..N {
+            r8[i] = self.saturation_ratio8(flux_density_t[i]);
+            factor[i] = saturation_series(r8[i]);
+        }
+        for i in 0..N {
+            if r8[i] >= SATURATION_SERIES_BELOW {
+                factor[i] = saturation_exact(r8[i]);
+            }
+        }
+        factor
+    }
+
+    /// (B / B_sat)^8.
+    #[inline]
+    fn saturation_ratio8(&self, flux_density_t: f64) -> f64 {
+        let r = flux_density_t * self.inv_saturation_flux_density_t;
         let r2 = r * r;
         let r4 = r2 * r2;
-        let r8 = r4 * r4;
-        if r8 < 1e-2 {
-            // The operating range (B < 0.9 B_sat): the binomial series of
-            // (1 + x)^(-1/8) to x^4, exact to 4e-12.
-            1.0 - r8
-                * (1.0 / 8.0 - r8 * (9.0 / 128.0 - r8 * (51.0 / 1024.0 - r8 * 1275.0 / 32768.0)))
-        } else {
-            // (1 + r^8)^(-1/8) by three square roots.
-            1.0 / (1.0 + r8).sqrt().sqrt().sqrt()
-        }
+        r4 * r4
     }
 
     /// Flux through the pole face, Phi = B A (Eq. 2.56 with Eq. 4.25), Wb.

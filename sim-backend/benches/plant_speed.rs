@@ -9,14 +9,19 @@
 //!
 //! Goals: >= 200x real time on one core; gaps and currents within 0.1 % of the
 //! 4x finer run over the same simulated second.
+//!
+//! It also says where the time goes: the plant alone, replaying the inputs a
+//! closed-loop run gave it (so the same trajectory, the same work), the
+//! sensor chain alone on that run's truths, and the rest (the `SimDaq` glue
+//! and this feedback).
 
 use std::time::Instant;
 
 use maglev_calibration::BogieParams;
 use maglev_drivers::{ChannelMap, CurrentCommand, Daq, InputScan, OutputFrame, SensorModels};
 use maglev_sim::{
-    BogieModel, Disturbances, Drive, InitialState, Pacing, Plant, PlantConfig, SensorChain,
-    SensorSet, SimDaq, StaggerLayout, MAGNETS,
+    BogieModel, Disturbances, Drive, InitialState, Pacing, Plant, PlantConfig, PlantInputs,
+    SensorChain, SensorSet, SimDaq, StaggerLayout, Truth, MAGNETS,
 };
 
 const SIMULATED_S: f64 = 1.0;
@@ -24,6 +29,9 @@ const SIMULATED_S: f64 = 1.0;
 struct Run {
     gaps_m: Vec<[f64; MAGNETS]>,
     currents_a: Vec<[f64; MAGNETS]>,
+    /// What the plant held after each tick's write, and its truth before it.
+    inputs: Vec<PlantInputs>,
+    truths: Vec<Truth>,
     wall_s: f64,
 }
 
@@ -33,23 +41,17 @@ enum Feedback {
     TrueGaps,
 }
 
-fn run(
-    p: &BogieParams,
-    map: &ChannelMap,
-    substeps: usize,
-    feedback: Feedback,
-    record: bool,
-) -> Run {
+/// The bogie levitated at the nominal gap on its equilibrium currents, and those currents.
+fn levitated_plant(p: &BogieParams, substeps: usize) -> (Plant, f64) {
     let model = BogieModel::new(p, StaggerLayout::Centred).expect("model");
     let share_n = p.vehicle.mass_kg * p.vehicle.gravity_m_s2 / MAGNETS as f64;
     let i0 = model.magnet.equilibrium_current_a(share_n, p.gap.nominal_m);
-    let period_s = 1.0 / p.sensors.sample_rate_hz;
     let plant = Plant::new(
         model,
         PlantConfig {
             drive: Drive::Amplifier,
             substeps,
-            period_s,
+            period_s: 1.0 / p.sensors.sample_rate_hz,
             initial: InitialState::Levitated {
                 gap_m: p.gap.nominal_m,
                 lateral_m: 0.0,
@@ -58,7 +60,23 @@ fn run(
             disturbances: Disturbances::default(),
         },
     );
-    let sensors = SensorChain::new(p, SensorSet::nominal(p), 7);
+    (plant, i0)
+}
+
+fn sensor_chain(p: &BogieParams) -> SensorChain {
+    SensorChain::new(p, SensorSet::nominal(p), 7)
+}
+
+fn run(
+    p: &BogieParams,
+    map: &ChannelMap,
+    substeps: usize,
+    feedback: Feedback,
+    record: bool,
+) -> Run {
+    let (plant, i0) = levitated_plant(p, substeps);
+    let period_s = plant.config().period_s;
+    let sensors = sensor_chain(p);
     let mut daq = SimDaq::new(
         plant,
         sensors,
@@ -81,11 +99,16 @@ fn run(
     let mut result = Run {
         gaps_m: Vec::with_capacity(ticks),
         currents_a: Vec::with_capacity(ticks),
+        inputs: Vec::with_capacity(ticks),
+        truths: Vec::with_capacity(ticks),
         wall_s: 0.0,
     };
     let start = Instant::now();
     for _ in 0..ticks {
         daq.read_scan(&mut scan).expect("sim read");
+        if record {
+            result.truths.push(*daq.plant().truth());
+        }
         for i in 0..MAGNETS {
             let gap = match feedback {
                 Feedback::Sensors => models.gap[i]
@@ -103,6 +126,7 @@ fn run(
         }
         daq.write(&out).expect("sim write");
         if record {
+            result.inputs.push(*daq.plant().inputs());
             let truth = daq.plant().truth();
             result
                 .gaps_m
@@ -114,6 +138,40 @@ fn run(
     }
     result.wall_s = start.elapsed().as_secs_f64();
     result
+}
+
+/// Seconds the plant alone takes to replay `recorded`'s inputs (as `SimDaq`
+/// steps it: advance, except before the first scan, then the new inputs).
+fn plant_alone_s(p: &BogieParams, recorded: &Run) -> f64 {
+    let (mut plant, _) = levitated_plant(p, 1);
+    let start = Instant::now();
+    for (k, inputs) in recorded.inputs.iter().enumerate() {
+        if k > 0 {
+            plant.advance();
+        }
+        plant.set_inputs(inputs);
+    }
+    let wall_s = start.elapsed().as_secs_f64();
+    // The replay took the recorded path (so it did the same work).
+    assert_eq!(plant.truth(), recorded.truths.last().expect("a recorded run"));
+    wall_s
+}
+
+/// Seconds the sensor chain alone takes to sample `recorded`'s truths.
+fn sensors_alone_s(p: &BogieParams, recorded: &Run) -> f64 {
+    let mut sensors = sensor_chain(p);
+    let mut checksum = 0.0;
+    let start = Instant::now();
+    for truth in &recorded.truths {
+        checksum += sensors.sample(truth)[0];
+    }
+    let wall_s = start.elapsed().as_secs_f64();
+    assert!(checksum.is_finite());
+    wall_s
+}
+
+fn best_of_five(mut time_s: impl FnMut() -> f64) -> f64 {
+    (0..5).map(|_| time_s()).fold(f64::INFINITY, f64::min)
 }
 
 fn largest_relative_deviation(a: &[[f64; MAGNETS]], b: &[[f64; MAGNETS]]) -> f64 {
@@ -132,10 +190,12 @@ fn main() {
     let map = ChannelMap::lab().expect("channel map");
     // Warm up, then take the best of five (the least disturbed by the machine).
     run(&p, &map, 1, Feedback::Sensors, false);
-    let best_wall_s = (0..5)
-        .map(|_| run(&p, &map, 1, Feedback::Sensors, false).wall_s)
-        .fold(f64::INFINITY, f64::min);
+    let best_wall_s = best_of_five(|| run(&p, &map, 1, Feedback::Sensors, false).wall_s);
     let speed = SIMULATED_S / best_wall_s;
+    let recorded = run(&p, &map, 1, Feedback::Sensors, true);
+    let plant_s = best_of_five(|| plant_alone_s(&p, &recorded));
+    let sensors_s = best_of_five(|| sensors_alone_s(&p, &recorded));
+    let scans = SIMULATED_S * p.sensors.sample_rate_hz;
     let coarse = run(&p, &map, 1, Feedback::TrueGaps, true);
     let fine = run(&p, &map, 4, Feedback::TrueGaps, true);
     let gap_dev = largest_relative_deviation(&coarse.gaps_m, &fine.gaps_m);
@@ -148,7 +208,13 @@ fn main() {
     println!("plant_speed: full plant (6 magnets, {} flexible modes, sensors, 10 kHz scans, 1 RK4 step per scan)", p.flexible_modes.modes.len());
     println!(
         "  speed: {speed:.0}x real time ({:.3} us per scan)   goal: >= 200x",
-        best_wall_s / (SIMULATED_S * p.sensors.sample_rate_hz) * 1e6
+        best_wall_s / scans * 1e6
+    );
+    println!(
+        "  ns per scan: plant {:.0}, sensor chain {:.0}, the rest (SimDaq glue, feedback) {:.0}",
+        plant_s / scans * 1e9,
+        sensors_s / scans * 1e9,
+        (best_wall_s - plant_s - sensors_s) / scans * 1e9
     );
     println!("  largest deviation from a 4x finer step over {SIMULATED_S} s: gaps {:.2e} %, currents {:.2e} %   goal: < 0.1 %", 100.0 * gap_dev, 100.0 * current_dev);
     println!(

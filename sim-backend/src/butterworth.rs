@@ -91,6 +91,7 @@ impl<const N: usize> FilterBank<N> {
     }
 
     /// Filters one sample of every channel, in place.
+    #[inline(always)]
     pub fn filter(&mut self, f: &Butterworth, samples: &mut [f64; N]) {
         for (j, s) in f.sections[..f.count].iter().enumerate() {
             let (z1, z2) = (&mut self.z1[j], &mut self.z2[j]);

@@ -7,7 +7,7 @@
 //! rail. Integrated with classical RK4 at a fixed step, inputs held over each
 //! control period (zero-order hold, as the DAQ's outputs are).
 
-use maglev_calibration::{LawTerms, MagnetAnchor};
+use maglev_calibration::magnetics::AnchorBank;
 
 use crate::disturbance::Disturbances;
 use crate::model::{BogieModel, Coords, MAGNETS, MAX_MODES};
@@ -138,12 +138,70 @@ pub struct Plant {
     /// The sign of each coil current at the start of the present step: a
     /// freewheeling coil sees the bus against that sign for the whole step.
     freewheel_sign: [f64; MAGNETS],
+    /// The state derivative's mechanical part (rates and accelerations) at
+    /// the present state and forces; it does not depend on the inputs, so it
+    /// serves both the truth and the next step's first stage.
+    mechanics_now: StateVec,
     /// Where each magnet's laws were last evaluated exactly; evaluations in
-    /// between expand around it (MagnetModel::terms_near), which keeps the
+    /// between expand around it (MagnetModel::points_near), which keeps the
     /// transcendental functions off the hot path.
-    anchors: [MagnetAnchor; MAGNETS],
+    anchors: AnchorBank<LANES>,
+    layout: Layout,
     /// Coils whose circuit is open (fault injection): no current flows.
     coil_open: [bool; MAGNETS],
+}
+
+/// The width of the magnets' arrays on the hot path: the six magnets padded
+/// to eight, two AVX2 registers (four SSE2 ones) with no remainder. The two
+/// extra lanes are stations at the centre of gravity (no stagger, no mode
+/// shape) that carry no current: evaluated along, never summed.
+const LANES: usize = 8;
+
+/// The model's data laid out for the hot path: the magnets' places padded to
+/// [`LANES`], the weights of each magnet's downward force in the generalized
+/// forces (model.rs: 1 on heave, y on roll, -x on pitch, the mode shape on
+/// each mode), and the reciprocal inertias (multiplications, not divisions).
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    /// 1 / inertia about x, y, z (1 / (kg m^2)).
+    inv_inertia: [f64; 3],
+    x_m: [f64; LANES],
+    y_m: [f64; LANES],
+    stagger_m: [f64; LANES],
+    mode_shape: [[f64; LANES]; MAX_MODES],
+    /// Row i: magnet i's weights on [heave, roll, pitch, mode 1..4, (unused)].
+    down_weights: [[f64; GENERALIZED_DOWN]; MAGNETS],
+}
+
+/// Heave, roll, pitch and the mode slots, padded to a whole AVX2 register pair.
+const GENERALIZED_DOWN: usize = 8;
+
+impl Layout {
+    fn new(m: &BogieModel) -> Self {
+        let mut l = Self {
+            inv_inertia: [
+                1.0 / m.inertia_roll_kg_m2,
+                1.0 / m.inertia_pitch_kg_m2,
+                1.0 / m.inertia_yaw_kg_m2,
+            ],
+            x_m: [0.0; LANES],
+            y_m: [0.0; LANES],
+            stagger_m: [0.0; LANES],
+            mode_shape: [[0.0; LANES]; MAX_MODES],
+            down_weights: [[0.0; GENERALIZED_DOWN]; MAGNETS],
+        };
+        for i in 0..MAGNETS {
+            l.x_m[i] = m.magnet_x_m[i];
+            l.y_m[i] = m.magnet_y_m[i];
+            l.stagger_m[i] = m.stagger_m[i];
+            l.down_weights[i][..3].copy_from_slice(&[1.0, m.magnet_y_m[i], -m.magnet_x_m[i]]);
+            for k in 0..MAX_MODES {
+                l.mode_shape[k][i] = m.mode_shape[k][i];
+                l.down_weights[i][3 + k] = m.mode_shape[k][i];
+            }
+        }
+        l
+    }
 }
 
 /// All magnets at one instant, one array per quantity (so the loops over
@@ -151,20 +209,20 @@ pub struct Plant {
 /// inputs, so the evaluation at the start of a step serves every input.
 #[derive(Debug, Clone, Copy, Default)]
 struct Forces {
-    gap_m: [f64; MAGNETS],
-    gap_rate_m_s: [f64; MAGNETS],
+    gap_m: [f64; LANES],
+    gap_rate_m_s: [f64; LANES],
     /// Offset from the rail's centre line, stagger included.
-    lateral_offset_m: [f64; MAGNETS],
-    /// The gap the laws are evaluated at (held at the force floor).
-    law_gap_m: [f64; MAGNETS],
-    current_a: [f64; MAGNETS],
-    lift_n: [f64; MAGNETS],
+    lateral_offset_m: [f64; LANES],
+    /// 1 / the gap the laws are evaluated at (held at the force floor).
+    inv_law_gap: [f64; LANES],
+    current_a: [f64; LANES],
+    lift_n: [f64; LANES],
     /// Lateral force on the magnet plus eddy damping (N, +y).
-    lateral_n: [f64; MAGNETS],
+    lateral_n: [f64; LANES],
     /// Net downward force on the bogie at this station: contacts less lift.
-    down_force_n: [f64; MAGNETS],
-    flux_density_t: [f64; MAGNETS],
-    inductance_h: [f64; MAGNETS],
+    down_force_n: [f64; LANES],
+    flux_density_t: [f64; LANES],
+    inductance_h: [f64; LANES],
 }
 
 impl Plant {
@@ -187,6 +245,7 @@ impl Plant {
         let levitated = matches!(config.initial, InitialState::Levitated { .. });
         let first_anchor = model.magnet.anchor(x[0].max(model.force_floor_gap_m), 0.0);
         let mut plant = Self {
+            layout: Layout::new(&model),
             model,
             config,
             x,
@@ -196,16 +255,16 @@ impl Plant {
             contacts: ContactLog::default(),
             forces_now: Forces::default(),
             freewheel_sign: [0.0; MAGNETS],
-            anchors: [first_anchor; MAGNETS],
+            mechanics_now: [0.0; NX],
+            anchors: AnchorBank::filled(&first_anchor),
             coil_open: [false; MAGNETS],
         };
         plant.apply_holds();
-        plant.refresh_anchors();
         if levitated {
+            plant.refresh_anchors(&plant.stations_at(plant.t, &plant.x));
             plant.settle_flexible_modes();
         }
-        plant.refresh_anchors();
-        plant.forces_now = plant.forces(plant.t, &plant.x);
+        plant.refresh_forces();
         plant.update_truth();
         plant
     }
@@ -217,7 +276,7 @@ impl Plant {
     fn settle_flexible_modes(&mut self) {
         for _ in 0..50 {
             let forces = self.forces(self.t, &self.x);
-            let dx = self.derivative(self.t, &self.x, &forces);
+            let dx = self.mechanics(self.t, &self.x, &forces);
             for k in 0..self.model.modes {
                 let w2 = self.model.mode_omega_rad_s[k].powi(2);
                 self.x[5 + k] += dx[NQ + 5 + k] / w2;
@@ -251,9 +310,14 @@ impl Plant {
         self.coil_open[i] = open;
         if open {
             self.x[CURRENT + i] = 0.0;
-            self.forces_now = self.forces(self.t, &self.x);
+            self.refresh_forces();
             self.update_truth();
         }
+    }
+
+    /// The inputs held now.
+    pub fn inputs(&self) -> &PlantInputs {
+        &self.inputs
     }
 
     /// Sets the inputs held over the following control periods.
@@ -261,11 +325,18 @@ impl Plant {
         self.inputs = *inputs;
         if self.config.drive == Drive::IdealCurrent {
             self.x[CURRENT..].copy_from_slice(&inputs.current_command_a);
+            // The next step's first stage starts from the forces at these currents.
+            self.refresh_forces();
         }
     }
 
     /// Advances the plant by one control period.
     pub fn advance(&mut self) {
+        vectorized(Advance(self));
+    }
+
+    #[inline(always)]
+    fn advance_portable(&mut self) {
         let h = self.config.period_s / self.config.substeps as f64;
         for _ in 0..self.config.substeps {
             self.rk4_step(h);
@@ -273,6 +344,7 @@ impl Plant {
         self.update_truth();
     }
 
+    #[inline(always)]
     fn rk4_step(&mut self, h: f64) {
         let t = self.t;
         let x0 = self.x;
@@ -284,7 +356,10 @@ impl Plant {
                 current.signum()
             };
         }
-        let k1 = self.derivative(t, &x0, &self.forces_now);
+        // The first stage's forces and mechanics are the present ones
+        // (refresh_forces has them); only the coils see the new inputs.
+        let mut k1 = self.mechanics_now;
+        k1[CURRENT..].copy_from_slice(&self.coils(&self.forces_now).1);
         let x1 = axpy(&x0, 0.5 * h, &k1);
         let k2 = self.derivative(t + 0.5 * h, &x1, &self.forces(t + 0.5 * h, &x1));
         let x2 = axpy(&x0, 0.5 * h, &k2);
@@ -311,8 +386,17 @@ impl Plant {
             }
         }
         self.apply_holds();
-        self.refresh_anchors();
-        self.forces_now = self.forces(self.t, &self.x);
+        self.refresh_forces();
+    }
+
+    /// New anchors where the state has moved away from them, then the forces
+    /// and the mechanics at the present state.
+    #[inline(always)]
+    fn refresh_forces(&mut self) {
+        let stations = self.stations_at(self.t, &self.x);
+        self.refresh_anchors(&stations);
+        self.forces_now = self.laws(&self.x, &stations);
+        self.mechanics_now = self.mechanics(self.t, &self.x, &self.forces_now);
     }
 
     fn coil_is_freewheeling(&self, i: usize) -> bool {
@@ -331,96 +415,84 @@ impl Plant {
     }
 
     /// Takes a new anchor for each magnet whose state has moved away from its own.
-    fn refresh_anchors(&mut self) {
-        let (rail_m, _) = self.config.disturbances.rail_m(self.t);
-        let (gap, _, u, _) = self.stations(&self.x, rail_m, 0.0);
-        for i in 0..MAGNETS {
-            let z = gap[i].max(self.model.force_floor_gap_m);
-            if !self.model.magnet.anchor_is_fresh(&self.anchors[i], z, u[i]) {
-                self.anchors[i] = self.model.magnet.anchor(z, u[i]);
+    #[inline(always)]
+    fn refresh_anchors(&mut self, s: &Stations) {
+        let mm = &self.model.magnet;
+        for i in 0..LANES {
+            let z = s.gap_m[i].max(self.model.force_floor_gap_m);
+            let u = s.lateral_offset_m[i];
+            if !mm.anchor_is_fresh(&self.anchors.get(i), z, u) {
+                self.anchors.set(i, &mm.anchor(z, u));
             }
         }
     }
 
     /// Every magnet's gap, gap rate, offset from its rail (stagger included)
-    /// and offset rate in state `x`, given the rail's displacement: the output
-    /// matrix of Eq. 4.10 / 4.18 applied to the coordinates.
-    #[allow(clippy::type_complexity)]
-    fn stations(
-        &self,
-        x: &StateVec,
-        rail_m: f64,
-        rail_rate: f64,
-    ) -> (
-        [f64; MAGNETS],
-        [f64; MAGNETS],
-        [f64; MAGNETS],
-        [f64; MAGNETS],
-    ) {
-        let m = &self.model;
-        let mut gap = [0.0; MAGNETS];
-        let mut rate = [0.0; MAGNETS];
-        let mut u = [0.0; MAGNETS];
-        let mut u_rate = [0.0; MAGNETS];
-        for i in 0..MAGNETS {
-            let (xi, yi) = (m.magnet_x_m[i], m.magnet_y_m[i]);
-            gap[i] = x[0] + x[1] * yi - x[2] * xi - rail_m;
-            rate[i] = x[NQ] + x[NQ + 1] * yi - x[NQ + 2] * xi - rail_rate;
-            u[i] = x[3] + x[4] * xi + m.stagger_m[i];
-            u_rate[i] = x[NQ + 3] + x[NQ + 4] * xi;
+    /// and offset rate in state `x` at time `t` (the rail displaced by the gap
+    /// variation): the output matrix of Eq. 4.10 / 4.18 applied to the coordinates.
+    #[inline(always)]
+    fn stations_at(&self, t: f64, x: &StateVec) -> Stations {
+        let l = &self.layout;
+        let (rail_m, rail_rate) = self.config.disturbances.rail_m(t);
+        let mut s = Stations::default();
+        for i in 0..LANES {
+            let (xi, yi) = (l.x_m[i], l.y_m[i]);
+            s.gap_m[i] = x[0] + x[1] * yi - x[2] * xi - rail_m;
+            s.gap_rate_m_s[i] = x[NQ] + x[NQ + 1] * yi - x[NQ + 2] * xi - rail_rate;
+            s.lateral_offset_m[i] = x[3] + x[4] * xi + l.stagger_m[i];
+            s.lateral_rate_m_s[i] = x[NQ + 3] + x[NQ + 4] * xi;
         }
         for k in 0..MAX_MODES {
             let (q, q_rate) = (x[5 + k], x[NQ + 5 + k]);
-            for i in 0..MAGNETS {
-                gap[i] += m.mode_shape[k][i] * q;
-                rate[i] += m.mode_shape[k][i] * q_rate;
+            for i in 0..LANES {
+                s.gap_m[i] += l.mode_shape[k][i] * q;
+                s.gap_rate_m_s[i] += l.mode_shape[k][i] * q_rate;
             }
         }
-        (gap, rate, u, u_rate)
+        s
     }
 
     /// Every magnet's forces at state `x` and time `t`: force laws with
     /// saturation, eddy damping, contacts (the coil comes in `derivative`).
+    #[inline(always)]
     fn forces(&self, t: f64, x: &StateVec) -> Forces {
+        self.laws(x, &self.stations_at(t, x))
+    }
+
+    /// The forces of [`Self::forces`] at stations already worked out.
+    #[inline(always)]
+    fn laws(&self, x: &StateVec, s: &Stations) -> Forces {
         let m = &self.model;
         let mm = &m.magnet;
-        let (rail_m, rail_rate) = self.config.disturbances.rail_m(t);
-        let (gap_m, gap_rate_m_s, lateral_offset_m, lateral_rate_m_s) =
-            self.stations(x, rail_m, rail_rate);
-        let mut law_gap_m = [0.0; MAGNETS];
-        let mut terms = [LawTerms::default(); MAGNETS];
-        let mut in_reach = [true; MAGNETS];
-        for i in 0..MAGNETS {
+        let (gap_m, gap_rate_m_s) = (s.gap_m, s.gap_rate_m_s);
+        let mut law_gap_m = [0.0; LANES];
+        for i in 0..LANES {
             law_gap_m[i] = gap_m[i].max(m.force_floor_gap_m);
-            (terms[i], in_reach[i]) =
-                mm.terms_near(&self.anchors[i], law_gap_m[i], lateral_offset_m[i]);
         }
-        for i in 0..MAGNETS {
-            if !in_reach[i] {
-                terms[i] = mm.terms(law_gap_m[i], lateral_offset_m[i]);
-            }
-        }
+        let points = mm.points_near(&self.anchors, &law_gap_m, &s.lateral_offset_m);
         let mut f = Forces {
             gap_m,
             gap_rate_m_s,
-            lateral_offset_m,
-            law_gap_m,
-            current_a: [0.0; MAGNETS],
+            lateral_offset_m: s.lateral_offset_m,
+            inv_law_gap: points.inv_gap,
+            inductance_h: points.inductance_h,
             ..Forces::default()
         };
-        f.current_a.copy_from_slice(&x[CURRENT..]);
-        for i in 0..MAGNETS {
-            let point = mm.point(&terms[i]);
+        f.current_a[..MAGNETS].copy_from_slice(&x[CURRENT..]);
+        let mut unsaturated_b = [0.0; LANES];
+        for (i, b) in unsaturated_b.iter_mut().enumerate() {
+            *b = mm.flux_density_at(&points.get(i), f.current_a[i]);
+        }
+        let saturation = mm.saturation_factors(&unsaturated_b);
+        for i in 0..LANES {
+            let point = points.get(i);
             let current = f.current_a[i];
-            let unsaturated_b = mm.flux_density_at(&point, current);
-            let saturation = mm.saturation_factor(unsaturated_b);
             // Force goes as B^2 (Eq. 2.57): saturation lowers it by the factor squared.
-            let force_factor = saturation * saturation;
+            let force_factor = saturation[i] * saturation[i];
             f.lift_n[i] = mm.lift_at(&point, current) * force_factor;
             f.lateral_n[i] = mm.lateral_at(&point, current) * force_factor
-                - m.eddy_lateral_damping_n_s_per_m * lateral_rate_m_s[i];
-            f.flux_density_t[i] = unsaturated_b * saturation;
-            f.inductance_h[i] = point.inductance_h;
+                - m.eddy_lateral_damping_n_s_per_m * s.lateral_rate_m_s[i];
+            f.flux_density_t[i] = unsaturated_b[i] * saturation[i];
             // One-sided contacts: the skid pushes up past the resting gap,
             // the rail pushes down past zero; neither ever pulls.
             let (gap, rate) = (gap_m[i], gap_rate_m_s[i]);
@@ -439,6 +511,7 @@ impl Plant {
     }
 
     /// The voltage each amplifier puts on its coil, and each coil current's rate.
+    #[inline(always)]
     fn coils(&self, f: &Forces) -> ([f64; MAGNETS], [f64; MAGNETS]) {
         let m = &self.model;
         let mut voltage = [0.0; MAGNETS];
@@ -459,37 +532,50 @@ impl Plant {
                 0.0
             } else {
                 (voltage[i] - m.coil_resistance_ohm * current) / f.inductance_h[i]
-                    + current * f.gap_rate_m_s[i] / f.law_gap_m[i]
+                    + current * f.gap_rate_m_s[i] * f.inv_law_gap[i]
             };
         }
         (voltage, rate)
     }
 
     /// The state derivative at time `t` given the magnets' forces there.
+    #[inline(always)]
     fn derivative(&self, t: f64, x: &StateVec, f: &Forces) -> StateVec {
+        let mut dx = self.mechanics(t, x, f);
+        dx[CURRENT..].copy_from_slice(&self.coils(f).1);
+        dx
+    }
+
+    /// The rates and accelerations of the coordinates (the derivative but
+    /// for the coil currents) at time `t` given the magnets' forces there.
+    #[inline(always)]
+    fn mechanics(&self, t: f64, x: &StateVec, f: &Forces) -> StateVec {
         let m = &self.model;
         let d = &self.config.disturbances;
         let mass = m.mass_kg + d.payload_kg(t);
-        let mut heave_f = mass * m.gravity_m_s2;
-        let mut roll_t = 0.0;
-        let mut pitch_t = 0.0;
+        // Generalized forces of the downward forces (heave, roll, pitch, modes),
+        // magnet by magnet, all of them at once.
+        let mut down = [0.0; GENERALIZED_DOWN];
+        down[0] = mass * m.gravity_m_s2;
         let mut lateral_f = d.wind_force_n(t);
         let mut yaw_t = 0.0;
         for i in 0..MAGNETS {
-            heave_f += f.down_force_n[i];
-            roll_t += m.magnet_y_m[i] * f.down_force_n[i];
-            pitch_t -= m.magnet_x_m[i] * f.down_force_n[i];
+            let weights = &self.layout.down_weights[i];
+            for j in 0..GENERALIZED_DOWN {
+                down[j] += weights[j] * f.down_force_n[i];
+            }
             lateral_f += f.lateral_n[i];
             yaw_t += m.magnet_x_m[i] * f.lateral_n[i];
         }
         let mut dx = [0.0; NX];
         dx[..NQ].copy_from_slice(&x[NQ..2 * NQ]);
-        dx[NQ] = heave_f / mass;
-        dx[NQ + 1] = roll_t / m.inertia_roll_kg_m2;
-        dx[NQ + 2] = pitch_t / m.inertia_pitch_kg_m2;
+        let (inv_mass, inv_inertia) = (1.0 / mass, &self.layout.inv_inertia);
+        dx[NQ] = down[0] * inv_mass;
+        dx[NQ + 1] = down[1] * inv_inertia[0];
+        dx[NQ + 2] = down[2] * inv_inertia[1];
         if d.lateral_hold_m(t).is_none() {
-            dx[NQ + 3] = lateral_f / mass;
-            dx[NQ + 4] = yaw_t / m.inertia_yaw_kg_m2;
+            dx[NQ + 3] = lateral_f * inv_mass;
+            dx[NQ + 4] = yaw_t * inv_inertia[2];
         } else {
             dx[3] = 0.0;
             dx[4] = 0.0;
@@ -497,15 +583,10 @@ impl Plant {
         let zeta = m.mode_damping_ratio;
         for k in 0..MAX_MODES {
             let w = m.mode_omega_rad_s[k];
-            let mut modal_f = 0.0;
-            for i in 0..MAGNETS {
-                modal_f += m.mode_shape[k][i] * f.down_force_n[i];
-            }
+            let modal_f = down[3 + k];
             // Eq. 4.14 with modal damping: q'' + 2 zeta w q' + w^2 q = Psi^T F.
             dx[NQ + 5 + k] = modal_f - 2.0 * zeta * w * x[NQ + 5 + k] - w * w * x[5 + k];
         }
-        let (_, current_rate) = self.coils(f);
-        dx[CURRENT..].copy_from_slice(&current_rate);
         dx
     }
 
@@ -522,9 +603,10 @@ impl Plant {
         c
     }
 
+    #[inline(always)]
     fn update_truth(&mut self) {
         let f = self.forces_now;
-        let dx = self.derivative(self.t, &self.x, &f);
+        let dx = self.mechanics_now;
         let (voltage, _) = self.coils(&f);
         let m = &self.model;
         let mut truth = Truth {
@@ -561,10 +643,162 @@ impl Plant {
     }
 }
 
+/// A piece of hot-path work for [`vectorized`]: `run` and everything it
+/// calls must be `#[inline(always)]`, so that all of it is compiled for the
+/// instruction set `vectorized` picks.
+pub(crate) trait HotPath {
+    type Output;
+    fn run(self) -> Self::Output;
+}
+
+/// Runs `work` compiled for AVX2 (four f64 per instruction) when the CPU has
+/// it, else as built. AVX2 brings the same IEEE operations in the same order
+/// (Rust never fuses a multiply and an add, nor reorders a sum, by itself), so
+/// both give the same bits; `avx2_and_portable_steps_agree_bit_for_bit` holds
+/// the plant to that.
+#[inline(always)]
+pub(crate) fn vectorized<W: HotPath>(work: W) -> W::Output {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        #[target_feature(enable = "avx2")]
+        unsafe fn with_avx2<W: HotPath>(work: W) -> W::Output {
+            work.run()
+        }
+        // SAFETY: the CPU has AVX2, checked on the line above.
+        return unsafe { with_avx2(work) };
+    }
+    work.run()
+}
+
+/// One control period of the plant, as hot-path work.
+struct Advance<'a>(&'a mut Plant);
+
+impl HotPath for Advance<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.0.advance_portable();
+    }
+}
+
+/// Every magnet's place in the state: see [`Plant::stations_at`].
+#[derive(Debug, Clone, Copy, Default)]
+struct Stations {
+    gap_m: [f64; LANES],
+    gap_rate_m_s: [f64; LANES],
+    /// Offset from the rail's centre line, stagger included.
+    lateral_offset_m: [f64; LANES],
+    lateral_rate_m_s: [f64; LANES],
+}
+
+#[inline(always)]
 fn axpy(x: &StateVec, a: f64, k: &StateVec) -> StateVec {
     let mut out = [0.0; NX];
     for j in 0..NX {
         out[j] = x[j] + a * k[j];
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::disturbance::{GapVariation, LateralRelease};
+    use crate::model::StaggerLayout;
+    use maglev_calibration::BogieParams;
+
+    /// An ideal current source: a new current set between steps acts from
+    /// the next step's first RK4 stage (its forces are those at the new current).
+    #[test]
+    fn an_ideal_current_takes_effect_from_the_next_steps_first_stage() {
+        let p = BogieParams::odu_bogie().expect("parameter file");
+        let start_at = |current_a: f64| {
+            Plant::new(
+                BogieModel::new(&p, StaggerLayout::Centred).expect("model"),
+                PlantConfig {
+                    drive: Drive::IdealCurrent,
+                    substeps: 1,
+                    period_s: 1.0 / p.sensors.sample_rate_hz,
+                    initial: InitialState::Levitated {
+                        gap_m: 0.010,
+                        lateral_m: 0.0,
+                        current_a: [current_a; MAGNETS],
+                    },
+                    disturbances: Disturbances::default(),
+                },
+            )
+        };
+        let inputs = PlantInputs {
+            current_command_a: [13.0; MAGNETS],
+            ..PlantInputs::default()
+        };
+        let mut switched = start_at(12.0);
+        switched.set_inputs(&inputs);
+        let mut fresh = switched.clone();
+        fresh.refresh_forces();
+        switched.advance();
+        fresh.advance();
+        assert_eq!(switched.truth(), fresh.truth());
+    }
+
+    /// A staggered bogie under its amplifiers, a moving rail and a lateral
+    /// release, with uneven commands: every branch of the hot path in play.
+    fn busy_plant() -> Plant {
+        let p = BogieParams::odu_bogie().expect("parameter file");
+        let model = BogieModel::new(&p, StaggerLayout::Staggered).expect("model");
+        let mut plant = Plant::new(
+            model,
+            PlantConfig {
+                drive: Drive::Amplifier,
+                substeps: 1,
+                period_s: 1.0 / p.sensors.sample_rate_hz,
+                initial: InitialState::Levitated {
+                    gap_m: 0.010,
+                    lateral_m: 0.001,
+                    current_a: [12.6; MAGNETS],
+                },
+                disturbances: Disturbances {
+                    gap_variation: Some(GapVariation {
+                        amplitude_m: 0.001,
+                        freq_hz: 2.0,
+                        start_s: 0.0,
+                        duration_s: 1.0,
+                    }),
+                    lateral_release: Some(LateralRelease {
+                        offset_m: 0.001,
+                        release_s: 0.01,
+                    }),
+                    ..Disturbances::default()
+                },
+            },
+        );
+        plant.set_inputs(&PlantInputs {
+            current_command_a: [12.0, 12.8, 12.4, 12.2, 13.0, 11.9],
+            amplifier_enabled: [true, true, true, true, true, false],
+        });
+        plant
+    }
+
+    #[test]
+    fn avx2_and_portable_steps_agree_bit_for_bit() {
+        let (mut dispatched, mut portable) = (busy_plant(), busy_plant());
+        for step in 0..2000 {
+            dispatched.advance();
+            portable.advance_portable();
+            let (a, b) = (dispatched.truth(), portable.truth());
+            let bits = |t: &Truth| -> Vec<u64> {
+                t.magnets
+                    .iter()
+                    .flat_map(|m| [m.gap_m, m.current_a, m.force_z_n, m.force_y_n, m.accel_m_s2])
+                    .chain([t.position.heave, t.position.lateral, t.position.modal[0]])
+                    .map(f64::to_bits)
+                    .collect()
+            };
+            assert_eq!(bits(a), bits(b), "the two builds part at step {step}");
+        }
+        // The run did move: the released bogie swings and the coils follow their commands.
+        let end = dispatched.truth();
+        assert!((end.magnets[0].current_a - 12.6).abs() > 0.1);
+        assert!(end.magnets[5].current_a < 12.6);
+    }
 }

@@ -192,12 +192,27 @@ impl SensorSet {
     }
 }
 
+/// One scan of the sensors, as hot-path work.
+struct Sample<'a>(&'a mut SensorChain, &'a Truth);
+
+impl crate::plant::HotPath for Sample<'_> {
+    type Output = [f64; CHANNELS];
+    #[inline(always)]
+    fn run(self) -> [f64; CHANNELS] {
+        self.0.sample_portable(self.1)
+    }
+}
+
+/// The channels padded to a whole number of AVX2 registers for the filter
+/// (the extra lanes filter zeros).
+const FILTER_LANES: usize = CHANNELS.div_ceil(4) * 4;
+
 /// The analog front end: from the true state to one scan of volts.
 #[derive(Debug, Clone)]
 pub struct SensorChain {
     set: SensorSet,
     filter: Butterworth,
-    state: FilterBank<CHANNELS>,
+    state: FilterBank<FILTER_LANES>,
     adc: Quantizer,
     rng: Pcg64Mcg,
     settled: bool,
@@ -217,6 +232,7 @@ impl SensorChain {
     }
 
     /// The physical quantity every channel senses.
+    #[inline(always)]
     fn quantities(&self, truth: &Truth) -> [f64; CHANNELS] {
         let mut q = [0.0; CHANNELS];
         for (i, m) in truth.magnets.iter().enumerate() {
@@ -234,21 +250,33 @@ impl SensorChain {
     /// Samples the sensors: every channel's volts at the ADC, in channel order
     /// gap 1-6, lateral 1-2, Hall 1-6, accel 1-6, monitor 1-6.
     pub fn sample(&mut self, truth: &Truth) -> [f64; CHANNELS] {
+        crate::plant::vectorized(Sample(self, truth))
+    }
+
+    #[inline(always)]
+    fn sample_portable(&mut self, truth: &Truth) -> [f64; CHANNELS] {
         let q = self.quantities(truth);
-        let mut volts = [0.0; CHANNELS];
+        let mut lanes = [0.0; FILTER_LANES];
         for c in 0..CHANNELS {
-            volts[c] = self.set.curve[c].volts(q[c]);
+            lanes[c] = self.set.curve[c].volts(q[c]);
         }
         if !self.settled {
-            self.state = FilterBank::settled_at(&self.filter, &volts);
+            self.state = FilterBank::settled_at(&self.filter, &lanes);
             self.settled = true;
         }
-        self.state.filter(&self.filter, &mut volts);
+        self.state.filter(&self.filter, &mut lanes);
+        let mut volts = [0.0; CHANNELS];
+        volts.copy_from_slice(&lanes[..CHANNELS]);
+        // The draws first (one after another from the generator), then the
+        // arithmetic on all channels at once.
+        let mut noise = [0.0; CHANNELS];
+        for n in &mut noise {
+            *n = StandardNormal.sample(&mut self.rng);
+        }
         for c in 0..CHANNELS {
-            let noise: f64 = StandardNormal.sample(&mut self.rng);
             volts[c] = self
                 .adc
-                .quantize(volts[c] + self.set.noise_rms_v[c] * noise);
+                .quantize(volts[c] + self.set.noise_rms_v[c] * noise[c]);
         }
         volts
     }
@@ -263,6 +291,34 @@ impl SensorChain {
         }
         for j in 0..2 {
             scan.ai_v[index.lateral[j]] = volts[LATERAL + j];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn avx2_and_portable_scans_agree_bit_for_bit() {
+        let p = BogieParams::odu_bogie().expect("parameter file");
+        let set = SensorSet::with_errors(&p, &SensorErrors::typical(3));
+        let (mut dispatched, mut portable) = (
+            SensorChain::new(&p, set, 11),
+            SensorChain::new(&p, set, 11),
+        );
+        let mut truth = Truth::default();
+        for k in 0..500 {
+            let phase = k as f64 * 0.05;
+            for (i, m) in truth.magnets.iter_mut().enumerate() {
+                m.gap_m = 0.010 + 0.004 * (phase + i as f64).sin();
+                m.flux_density_t = 0.5 + 0.2 * (phase * 0.7 + i as f64).cos();
+                m.accel_m_s2 = 3.0 * (phase * 1.3).sin();
+                m.current_a = 12.0 + 5.0 * (phase * 0.4 + i as f64).sin();
+            }
+            truth.position.lateral = 0.004 * (phase * 0.2).sin();
+            let (a, b) = (dispatched.sample(&truth), portable.sample_portable(&truth));
+            assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "scan {k}");
         }
     }
 }
