@@ -90,7 +90,9 @@ pub struct Quantizer {
 }
 
 impl Quantizer {
-    /// See [`AdcRange::quantize`].
+    /// See [`AdcRange::quantize`]. Inlined across crates: the simulated
+    /// sensor chain quantizes 26 channels a scan in its hot loop.
+    #[inline]
     pub fn quantize(&self, volts: f64) -> f64 {
         // Clamped to [0, top] first, truncation is the floor (and, unlike
         // `floor`, needs no libm call on baseline x86-64).
@@ -108,6 +110,7 @@ impl Quantizer {
     }
 
     /// The voltage a code stands for.
+    #[inline]
     fn level_v(&self, code: f64) -> f64 {
         self.min_v + code * self.step_v
     }
