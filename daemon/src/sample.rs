@@ -424,69 +424,170 @@ impl<'a> CdrReader<'a> {
     }
 }
 
-/// The fields of an encoded sample a test or a replay tool most often needs.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DecodedSample {
-    pub tick: u64,
-    pub time_s: f64,
-    pub stage: u8,
-    pub gap_m: [f64; MAGNETS],
-    pub current_command_a: [f64; MAGNETS],
-    pub reaction: u8,
-    pub dropped_samples: u64,
+fn stage_of(v: u8) -> Result<StageKind, String> {
+    StageKind::STAGES
+        .iter()
+        .copied()
+        .chain([StageKind::Done])
+        .find(|s| *s as u8 == v)
+        .ok_or_else(|| format!("stage byte {v} names no stage (0..=6)"))
 }
 
-/// Decodes the fields of [`DecodedSample`] and checks that the whole
-/// message was consumed.
-pub fn decode_cdr(data: &[u8]) -> Option<DecodedSample> {
-    let mut r = CdrReader::new(data)?;
-    let tick = r.u64();
-    let time_s = r.f64();
-    let stage = r.u8();
-    let _stage_time = r.f64();
-    for _ in 0..MAX_AI_CHANNELS {
-        r.f64();
+fn reaction_of(v: u8) -> Result<Reaction, String> {
+    [
+        Reaction::None,
+        Reaction::Warn,
+        Reaction::Land,
+        Reaction::SafeOff,
+    ]
+    .into_iter()
+    .find(|r| *r as u8 == v)
+    .ok_or_else(|| format!("reaction byte {v} names no reaction (0..=3)"))
+}
+
+fn fill(r: &mut CdrReader, out: &mut [f64]) {
+    for x in out {
+        *x = r.f64();
     }
-    r.u32();
-    for _ in 0..MAX_AO_CHANNELS {
-        r.f64();
+}
+
+fn fill_bools(r: &mut CdrReader, out: &mut [bool]) {
+    for x in out {
+        *x = r.u8() != 0;
     }
-    r.u32();
-    let mut gap_m = [0.0; MAGNETS];
-    for g in &mut gap_m {
-        *g = r.f64();
-    }
-    for _ in 0..(LATERALS + 3 * MAGNETS) {
-        r.f64();
-    }
-    for _ in 0..(MAGNETS + LATERALS) {
-        r.u8();
-    }
-    for _ in 0..(6 + 6 + MAGNETS + 2) {
-        r.f64();
-    }
-    let mut current_command_a = [0.0; MAGNETS];
-    for c in &mut current_command_a {
-        *c = r.f64();
-    }
-    r.u8();
-    r.u8();
-    let reaction = r.u8();
-    r.u8();
-    r.u32();
-    // wake_latency_ns, read_ns, compute_ns, write_ns, overruns
-    for _ in 0..5 {
-        r.u64();
-    }
-    let dropped_samples = r.u64();
-    r.u64();
-    (r.remaining() == 0).then_some(DecodedSample {
-        tick,
-        time_s,
-        stage,
-        gap_m,
-        current_command_a,
-        reaction,
-        dropped_samples,
+}
+
+/// The length of every encoded sample (bytes): the encoding is fixed-size.
+pub fn encoded_len() -> usize {
+    static LEN: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *LEN.get_or_init(|| {
+        let mut buf = Vec::new();
+        encode_cdr(&Sample::default(), &mut buf);
+        buf.len()
     })
+}
+
+/// Decodes one `/maglevd/sample` message (every field, in the order of
+/// [`encode_cdr`] and [`SAMPLE_SCHEMA`]). The length is checked first, so a
+/// short or foreign message is an error naming what is wrong, never a panic.
+pub fn decode_cdr(data: &[u8]) -> Result<Sample, String> {
+    let expected_len = encoded_len();
+    if data.len() != expected_len {
+        return Err(format!(
+            "a sample is {expected_len} bytes of CDR, this message has {}",
+            data.len()
+        ));
+    }
+    let mut r = CdrReader::new(data).ok_or("not little-endian CDR (header 00 01 00 00)")?;
+    let mut s = Sample {
+        tick: r.u64(),
+        time_s: r.f64(),
+        stage: stage_of(r.u8())?,
+        stage_time_s: r.f64(),
+        ..Sample::default()
+    };
+    fill(&mut r, &mut s.ai_v);
+    s.di = r.u32();
+    fill(&mut r, &mut s.ao_v);
+    s.do_bits = r.u32();
+    fill(&mut r, &mut s.gap_m);
+    fill(&mut r, &mut s.lateral_m);
+    fill(&mut r, &mut s.flux_density_t);
+    fill(&mut r, &mut s.accel_m_s2);
+    fill(&mut r, &mut s.current_a);
+    fill_bools(&mut r, &mut s.magnet_valid);
+    fill_bools(&mut r, &mut s.lateral_valid);
+    fill(&mut r, &mut s.modes);
+    fill(&mut r, &mut s.mode_rates);
+    fill(&mut r, &mut s.setpoint_gap_m);
+    s.setpoint_lateral_m = r.f64();
+    s.setpoint_yaw_rad = r.f64();
+    fill(&mut r, &mut s.current_command_a);
+    s.amplifier_enable = r.u8() != 0;
+    s.heartbeat = r.u8() != 0;
+    s.reaction = reaction_of(r.u8())?;
+    s.first_fault = Fault::from_u8(r.u8());
+    s.active_faults = r.u32();
+    s.wake_latency_ns = r.u64();
+    s.read_ns = r.u64();
+    s.compute_ns = r.u64();
+    s.write_ns = r.u64();
+    s.overruns = r.u64();
+    s.dropped_samples = r.u64();
+    s.dropped_events = r.u64();
+    match r.remaining() {
+        0 => Ok(s),
+        n => Err(format!("{n} bytes left over after a whole sample")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_sample_with_every_field_set_round_trips() {
+        let mut s = Sample {
+            tick: 123_456,
+            time_s: 12.3456,
+            stage: StageKind::Hold,
+            stage_time_s: 1.5,
+            di: 0b1011,
+            do_bits: 0b110,
+            amplifier_enable: true,
+            heartbeat: true,
+            reaction: Reaction::Land,
+            first_fault: Fault::SoftwareEStop,
+            active_faults: Fault::SoftwareEStop.bit() | Fault::Overrun.bit(),
+            setpoint_lateral_m: 1e-4,
+            setpoint_yaw_rad: -2e-4,
+            wake_latency_ns: 11,
+            read_ns: 12,
+            compute_ns: 13,
+            write_ns: 14,
+            overruns: 15,
+            dropped_samples: 16,
+            dropped_events: 17,
+            ..Sample::default()
+        };
+        for (k, x) in s.ai_v.iter_mut().enumerate() {
+            *x = k as f64 * 0.25 - 3.0;
+        }
+        for (k, x) in s.ao_v.iter_mut().enumerate() {
+            *x = -(k as f64) * 0.5;
+        }
+        for k in 0..6 {
+            s.gap_m[k] = 0.010 + k as f64 * 1e-4;
+            s.flux_density_t[k] = 0.5 + k as f64 * 0.01;
+            s.accel_m_s2[k] = k as f64 * 0.1;
+            s.current_a[k] = 20.0 + k as f64;
+            s.modes[k] = k as f64 * 1e-3;
+            s.mode_rates[k] = -(k as f64) * 1e-3;
+            s.setpoint_gap_m[k] = 0.0101 + k as f64 * 1e-5;
+            s.current_command_a[k] = 21.0 + k as f64;
+            s.magnet_valid[k] = k != 3;
+        }
+        s.lateral_m = [1e-4, -2e-4];
+        s.lateral_valid = [true, false];
+        let mut buf = Vec::new();
+        encode_cdr(&s, &mut buf);
+        assert_eq!(decode_cdr(&buf), Ok(s));
+    }
+
+    #[test]
+    fn a_short_or_foreign_message_is_an_error_naming_the_length() {
+        let mut buf = Vec::new();
+        encode_cdr(&Sample::default(), &mut buf);
+        let n = encoded_len();
+        let e = decode_cdr(&buf[..n - 8]).unwrap_err();
+        assert!(
+            e.contains(&format!("{n} bytes")) && e.contains(&format!("{}", n - 8)),
+            "{e}"
+        );
+        buf[0] = 1;
+        assert!(decode_cdr(&buf).unwrap_err().contains("CDR"));
+        buf[0] = 0;
+        buf[4 + 16] = 9; // the stage byte
+        assert!(decode_cdr(&buf).unwrap_err().contains("stage byte 9"));
+    }
 }

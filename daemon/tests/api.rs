@@ -389,9 +389,15 @@ fn telemetry_during_a_lockstep_run_is_decimated_with_min_and_max() {
     assert!(windows.len() > 100, "{} windows", windows.len());
     let mut last_tick = None;
     let mut stages = std::collections::BTreeSet::new();
-    for w in &windows {
+    for (k, w) in windows.iter().enumerate() {
         assert_eq!(w["v"], json!(1));
-        assert_eq!(w["ticks"], json!(100), "10 kHz / 100 Hz: {w}");
+        let ticks = w["ticks"].as_u64().unwrap();
+        if k + 1 < windows.len() {
+            assert_eq!(ticks, 100, "10 kHz / 100 Hz: {w}");
+        } else {
+            // The run's last window, sent before `finished`, may be short.
+            assert!((1..=100).contains(&ticks), "the last window: {w}");
+        }
         check_window(w);
         let tick = w["tick"].as_u64().unwrap();
         if let Some(t) = last_tick {

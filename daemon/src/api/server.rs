@@ -28,7 +28,7 @@ use std::time::{Duration, Instant};
 use serde_json::{json, Value};
 
 use super::protocol::{error_reply, ok_reply, parse_request, read_line_bounded, Line, Request};
-use super::telemetry::{Hub, CLIENT_QUEUE_LINES, TAP_EVENTS, TAP_SAMPLES};
+use super::telemetry::{stage_plan, Hub, CLIENT_QUEUE_LINES, TAP_EVENTS, TAP_SAMPLES};
 use super::MAX_LINE_BYTES;
 use crate::run::{self, RunControl, RunOptions};
 
@@ -237,6 +237,8 @@ struct RunSlot {
     control: Option<Arc<RunControl>>,
     /// What `set_gap` may ask for: (lowest, highest, the text naming them).
     gap_range: Option<(f64, f64, String)>,
+    /// The procedure's stages ([`stage_plan`]), once its files are read.
+    stages: Option<Value>,
 }
 
 #[derive(Default)]
@@ -341,9 +343,26 @@ fn token_eq(a: &[u8], b: &[u8]) -> bool {
     diff == 0
 }
 
+/// With `[realtime] cpu` in the config, the accept loop and every thread
+/// it spawns (clients, runs, logger, telemetry) stay off the loop's CPU
+/// (`crate::affinity`). A config that does not load is left to the runs,
+/// whose preflight names the error.
+fn keep_off_the_loops_cpu(config: Option<&Path>) {
+    let path = config.map_or_else(crate::config::default_config_path, Path::to_path_buf);
+    let Ok((config, _)) = crate::config::Config::load(&path) else {
+        return;
+    };
+    if let Some(cpu) = config.realtime.cpu {
+        if let Err(e) = crate::affinity::keep_current_thread_off(cpu) {
+            tracing::warn!("cannot keep the API's threads off the loop's CPU {cpu}: {e}");
+        }
+    }
+}
+
 /// Serves until `stop` is set (SIGINT/SIGTERM): then a run in progress is
 /// aborted and waited for (its landing), and the socket file removed.
 pub fn serve(opts: ServeOptions, stop: Arc<AtomicBool>) -> io::Result<()> {
+    keep_off_the_loops_cpu(opts.config.as_deref());
     let group = opts.group.as_deref().map(lookup_group).transpose()?;
     let (token, tcp) = match opts.tcp_port {
         None => (None, None),
@@ -705,6 +724,7 @@ fn status(st: &State, peer: Peer) -> Value {
             "started_by": r.started_by,
             "elapsed_s": r.started.elapsed().as_secs_f64(),
             "preparing": r.control.is_none(),
+            "stages": r.stages,
         })),
         "runs": st.runs,
         "last_run": st.last_run,
@@ -875,6 +895,7 @@ fn start(shared: &Arc<Shared>, peer: Peer, procedure: String) -> Result<Value, S
             started: Instant::now(),
             control: None,
             gap_range: None,
+            stages: None,
         });
     }
     let o = &shared.opts;
@@ -893,11 +914,13 @@ fn start(shared: &Arc<Shared>, peer: Peer, procedure: String) -> Result<Value, S
     };
     let control = Arc::new(RunControl::default());
     let loop_rate_hz = prepared.config.rt_loop.rate_hz;
+    let stages = stage_plan(&prepared.procedure.file.value);
     let (tap, tap_reader) = crate::logger::tap(TAP_SAMPLES, TAP_EVENTS);
     {
         let mut st = shared.lock();
         if let Some(slot) = &mut st.run {
             slot.control = Some(Arc::clone(&control));
+            slot.stages = Some(stages.clone());
             let plan = crate::rt::Plan::new(&prepared.procedure.file.value, &prepared.params);
             let (lo, hi) = plan.set_gap_range();
             let margin = plan.file.hold.max_gap_error_m;
@@ -947,7 +970,7 @@ fn start(shared: &Arc<Shared>, peer: Peer, procedure: String) -> Result<Value, S
     match spawned {
         Ok(_) => {
             tracing::info!(client = peer.id, %procedure, "run started");
-            Ok(json!({"started": procedure}))
+            Ok(json!({"started": procedure, "stages": stages}))
         }
         Err(e) => {
             shared.lock().run = None;

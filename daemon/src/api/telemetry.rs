@@ -16,8 +16,8 @@ use serde_json::{json, Value};
 use super::protocol::VERSION;
 use crate::interlock::{Fault, Reaction};
 use crate::logger::{event_json, TapReader};
-use crate::procedure::StageKind;
-use crate::sample::{Event, Sample, LATERALS, MAGNETS};
+use crate::procedure::{ProcedureFile, StageKind};
+use crate::sample::{Event, EventKind, Sample, LATERALS, MAGNETS};
 
 /// The lines a client's writer holds before the client counts as stalled.
 pub const CLIENT_QUEUE_LINES: usize = 256;
@@ -73,6 +73,16 @@ pub struct Decimator {
     first_fault: Fault,
     active_faults: u32,
     amplifier_enable: bool,
+    stage_time_s: f64,
+    setpoint_gap_m: [f64; MAGNETS],
+    /// Valid on every tick of the window.
+    magnet_valid: [bool; MAGNETS],
+    lateral_valid: [bool; LATERALS],
+    compute_ns_max: u64,
+    wake_latency_ns_max: u64,
+    overruns: u64,
+    dropped_samples: u64,
+    dropped_events: u64,
 }
 
 impl Decimator {
@@ -95,6 +105,15 @@ impl Decimator {
             first_fault: Fault::None,
             active_faults: 0,
             amplifier_enable: false,
+            stage_time_s: 0.0,
+            setpoint_gap_m: [0.0; MAGNETS],
+            magnet_valid: [true; MAGNETS],
+            lateral_valid: [true; LATERALS],
+            compute_ns_max: 0,
+            wake_latency_ns_max: 0,
+            overruns: 0,
+            dropped_samples: 0,
+            dropped_events: 0,
         }
     }
 
@@ -114,6 +133,10 @@ impl Decimator {
             self.lateral = MinMax::new();
             self.reaction = Reaction::None;
             self.active_faults = 0;
+            self.magnet_valid = [true; MAGNETS];
+            self.lateral_valid = [true; LATERALS];
+            self.compute_ns_max = 0;
+            self.wake_latency_ns_max = 0;
         }
         self.n += 1;
         self.last_time_s = s.time_s;
@@ -126,20 +149,45 @@ impl Decimator {
         self.first_fault = s.first_fault;
         self.active_faults |= s.active_faults;
         self.amplifier_enable = s.amplifier_enable;
+        self.stage_time_s = s.stage_time_s;
+        self.setpoint_gap_m = s.setpoint_gap_m;
+        for (all, v) in self.magnet_valid.iter_mut().zip(&s.magnet_valid) {
+            *all &= *v;
+        }
+        for (all, v) in self.lateral_valid.iter_mut().zip(&s.lateral_valid) {
+            *all &= *v;
+        }
+        self.compute_ns_max = self.compute_ns_max.max(s.compute_ns);
+        self.wake_latency_ns_max = self.wake_latency_ns_max.max(s.wake_latency_ns);
+        self.overruns = s.overruns;
+        self.dropped_samples = s.dropped_samples;
+        self.dropped_events = s.dropped_events;
         if self.n < self.every {
             return None;
         }
+        Some(self.take_line(tap_dropped))
+    }
+
+    /// The window folded so far, short of its length, when the run has
+    /// ended: a run stopped at once (an e-stop) still shows its last ticks.
+    pub fn flush(&mut self, tap_dropped: u64) -> Option<Value> {
+        (self.n > 0).then(|| self.take_line(tap_dropped))
+    }
+
+    /// The window's line; the next sample starts a new window.
+    fn take_line(&mut self, tap_dropped: u64) -> Value {
+        let ticks = self.n;
         self.n = 0;
         let faults: Vec<&str> = Fault::ALL
             .iter()
             .filter(|f| **f != Fault::None && self.active_faults & (1u32 << (**f as u32)) != 0)
             .map(|f| f.name())
             .collect();
-        Some(json!({
+        json!({
             "v": VERSION,
             "stream": "telemetry",
             "tick": self.first_tick,
-            "ticks": self.every,
+            "ticks": ticks,
             "time_s": self.first_time_s,
             "end_time_s": self.last_time_s,
             "stage": self.stage.name(),
@@ -153,8 +201,54 @@ impl Decimator {
             "active_faults": faults,
             "amplifier_enable": self.amplifier_enable,
             "tap_dropped": tap_dropped,
-        }))
+            "stage_time_s": self.stage_time_s,
+            "setpoint_gap_m": self.setpoint_gap_m,
+            "magnet_valid": self.magnet_valid,
+            "lateral_valid": self.lateral_valid,
+            "loop": {
+                "compute_ns_max": self.compute_ns_max,
+                "wake_latency_ns_max": self.wake_latency_ns_max,
+                "overruns": self.overruns,
+                "dropped_samples": self.dropped_samples,
+                "dropped_events": self.dropped_events,
+            },
+        })
     }
+}
+
+/// A procedure's stages in order with the time each takes when its exit
+/// conditions hold at once (`expected_s`) and its timeout (`timeout_s`,
+/// null for the hold, which ends by its duration; the hold also carries
+/// its `max_gap_error_m`): what `start` and `status` report so a client
+/// can show the run's progress and color the gaps.
+pub fn stage_plan(p: &ProcedureFile) -> Value {
+    let stage = |s: StageKind, expected_s: f64, timeout_s: Option<f64>| json!({"stage": s.name(), "expected_s": expected_s, "timeout_s": timeout_s});
+    let mut hold = stage(StageKind::Hold, p.hold.duration_s, None);
+    hold["max_gap_error_m"] = json!(p.hold.max_gap_error_m);
+    json!([
+        stage(
+            StageKind::Preflight,
+            p.preflight.settle_s,
+            Some(p.preflight.timeout_s)
+        ),
+        stage(StageKind::Arm, p.arm.duration_s, Some(p.arm.timeout_s)),
+        stage(
+            StageKind::Lift,
+            p.lift.duration_s + p.lift.settle_s,
+            Some(p.lift.timeout_s)
+        ),
+        hold,
+        stage(
+            StageKind::Land,
+            p.land.duration_s + p.land.settle_s,
+            Some(p.land.timeout_s)
+        ),
+        stage(
+            StageKind::Disarm,
+            p.disarm.current_ramp_s,
+            Some(p.disarm.timeout_s)
+        ),
+    ])
 }
 
 struct Subscriber {
@@ -263,6 +357,13 @@ impl Hub {
         }
     }
 
+    /// Every subscriber's partial window, at the run's end.
+    fn flush(&self, dropped: u64) {
+        Self::send_all(&mut self.lock(), |sub| {
+            sub.window.as_mut().and_then(|w| w.flush(dropped))
+        });
+    }
+
     /// Drains a run's tap until the logger abandons it: the run's stream.
     /// Subscribers' windows start afresh with each run.
     pub fn feed(&self, mut tap: TapReader, loop_rate_hz: f64) {
@@ -306,6 +407,13 @@ impl Hub {
                     loop_rate_hz,
                     tap.dropped.load(Ordering::Relaxed),
                 );
+                if evs
+                    .iter()
+                    .any(|e| matches!(e.kind, EventKind::Finished { .. }))
+                {
+                    // The run's last window goes out before its end.
+                    self.flush(tap.dropped.load(Ordering::Relaxed));
+                }
                 self.events(&evs, period_ns);
                 start = cut;
             }
@@ -327,6 +435,32 @@ impl Hub {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_runs_last_partial_window_is_flushed_once() {
+        let mut d = Decimator::new(10_000.0, 1000.0);
+        let lines: Vec<Value> = (0..15u64)
+            .filter_map(|tick| {
+                let s = Sample {
+                    tick,
+                    time_s: tick as f64 * 1e-4,
+                    first_fault: if tick == 14 {
+                        Fault::SoftwareEStop
+                    } else {
+                        Fault::None
+                    },
+                    ..Sample::default()
+                };
+                d.push(&s, 0)
+            })
+            .collect();
+        assert_eq!(lines.len(), 1);
+        let last = d.flush(0).expect("the partial window");
+        assert_eq!(last["tick"], json!(10));
+        assert_eq!(last["ticks"], json!(5));
+        assert_eq!(last["first_fault"], json!("software_estop"));
+        assert!(d.flush(0).is_none(), "flushed twice");
+    }
 
     #[test]
     fn windows_keep_the_spike_and_the_extremes() {
@@ -361,5 +495,70 @@ mod tests {
         // One window per tick above the loop's rate.
         assert_eq!(Decimator::new(10_000.0, 20_000.0).ticks_per_window(), 1);
         assert_eq!(Decimator::new(10_000.0, 1.0).ticks_per_window(), 10_000);
+    }
+
+    #[test]
+    fn windows_carry_loop_health_maxima_validity_and_stage_time() {
+        let mut d = Decimator::new(10_000.0, 2000.0);
+        let mut out = Vec::new();
+        for tick in 0..10u64 {
+            let mut s = Sample {
+                tick,
+                time_s: tick as f64 * 1e-4,
+                stage_time_s: 1.0 + tick as f64 * 1e-4,
+                magnet_valid: [true; MAGNETS],
+                lateral_valid: [true; LATERALS],
+                compute_ns: 5_000 + tick,
+                wake_latency_ns: if tick == 2 { 90_000 } else { 1_000 },
+                overruns: tick / 3,
+                dropped_samples: tick,
+                ..Sample::default()
+            };
+            s.setpoint_gap_m = [0.010 + tick as f64 * 1e-5; MAGNETS];
+            if tick == 1 {
+                s.magnet_valid[4] = false; // one invalid tick marks the window
+            }
+            if let Some(v) = d.push(&s, 0) {
+                out.push(v);
+            }
+        }
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[0]["loop"]["wake_latency_ns_max"], json!(90_000));
+        assert_eq!(out[0]["loop"]["compute_ns_max"], json!(5_004));
+        assert_eq!(out[0]["loop"]["overruns"], json!(1));
+        assert_eq!(out[0]["loop"]["dropped_samples"], json!(4));
+        assert_eq!(out[0]["magnet_valid"][4], json!(false));
+        assert_eq!(out[0]["magnet_valid"][3], json!(true));
+        assert_eq!(out[1]["magnet_valid"][4], json!(true));
+        assert_eq!(out[1]["loop"]["wake_latency_ns_max"], json!(1_000));
+        assert_eq!(out[1]["loop"]["compute_ns_max"], json!(5_009));
+        assert_eq!(out[1]["stage_time_s"], json!(1.0 + 9.0 * 1e-4));
+        assert_eq!(out[1]["setpoint_gap_m"][0], json!(0.010 + 9.0 * 1e-5));
+    }
+
+    #[test]
+    fn the_stage_plan_adds_the_settling_times_and_has_no_hold_timeout() {
+        let path = crate::procedure::procedures_dir().join("six-decentralized.toml");
+        let text = std::fs::read_to_string(&path).expect("procedure file");
+        let p: ProcedureFile = toml::from_str(&text).expect("valid");
+        let plan = stage_plan(&p);
+        let stages: Vec<&str> = plan
+            .as_array()
+            .expect("array")
+            .iter()
+            .map(|s| s["stage"].as_str().expect("name"))
+            .collect();
+        assert_eq!(
+            stages,
+            ["preflight", "arm", "lift", "hold", "land", "disarm"]
+        );
+        assert_eq!(
+            plan[2]["expected_s"],
+            json!(p.lift.duration_s + p.lift.settle_s)
+        );
+        assert_eq!(plan[3]["expected_s"], json!(p.hold.duration_s));
+        assert_eq!(plan[3]["timeout_s"], Value::Null);
+        assert_eq!(plan[3]["max_gap_error_m"], json!(p.hold.max_gap_error_m));
+        assert_eq!(plan[5]["timeout_s"], json!(p.disarm.timeout_s));
     }
 }

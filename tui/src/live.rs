@@ -1,0 +1,139 @@
+//! The connection to `maglevd serve`: a reader thread turns the server's
+//! lines into [`Incoming`] messages on a channel; requests are written from
+//! the UI thread, each with an `id` so its reply is told from the stream.
+
+use std::collections::HashMap;
+use std::io::{self, BufRead, BufReader, Write};
+use std::net::TcpStream;
+use std::os::unix::net::UnixStream;
+use std::path::PathBuf;
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::{Arc, Mutex};
+
+use maglevd::api::VERSION;
+use serde_json::{json, Value};
+
+/// Where the server listens.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Address {
+    Unix(PathBuf),
+    /// `HOST:PORT` and the token (the token file's text, trimmed).
+    Tcp {
+        addr: String,
+        token: String,
+    },
+}
+
+impl Address {
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Unix(p) => format!("unix:{}", p.display()),
+            Self::Tcp { addr, .. } => format!("tcp:{addr}"),
+        }
+    }
+}
+
+/// What the reader thread passes on.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Incoming {
+    /// A reply to our request `kind`.
+    Reply { kind: String, value: Value },
+    /// A telemetry window or an event.
+    Stream(Value),
+    /// The connection ended (the reason).
+    Closed(String),
+}
+
+/// The UI thread's end of the connection.
+pub struct Connection {
+    out: Box<dyn Write + Send>,
+    pub incoming: Receiver<Incoming>,
+    next_id: u64,
+    pending: Pending,
+}
+
+/// The requests sent and not yet answered: id -> request name.
+type Pending = Arc<Mutex<HashMap<u64, String>>>;
+
+fn read_lines(reader: impl BufRead, pending: Pending, tx: Sender<Incoming>) {
+    for line in reader.lines() {
+        let line = match line {
+            Ok(l) => l,
+            Err(e) => {
+                let _ = tx.send(Incoming::Closed(format!("read error: {e}")));
+                return;
+            }
+        };
+        let Ok(value) = serde_json::from_str::<Value>(&line) else {
+            continue;
+        };
+        let msg = if value.get("stream").is_some() {
+            Incoming::Stream(value)
+        } else {
+            let kind = value["id"]
+                .as_u64()
+                .and_then(|id| pending.lock().ok()?.remove(&id))
+                .unwrap_or_else(|| "reply".to_string());
+            Incoming::Reply { kind, value }
+        };
+        if tx.send(msg).is_err() {
+            return;
+        }
+    }
+    let _ = tx.send(Incoming::Closed("the server closed the connection".into()));
+}
+
+impl Connection {
+    /// Connects (and authenticates over TCP) and starts the reader thread.
+    pub fn open(address: &Address) -> io::Result<Self> {
+        let (reader, out): (Box<dyn BufRead + Send>, Box<dyn Write + Send>) = match address {
+            Address::Unix(p) => {
+                let s = UnixStream::connect(p).map_err(|e| {
+                    io::Error::new(e.kind(), format!("cannot connect to {}: {e}", p.display()))
+                })?;
+                (Box::new(BufReader::new(s.try_clone()?)), Box::new(s))
+            }
+            Address::Tcp { addr, .. } => {
+                let s = TcpStream::connect(addr.as_str()).map_err(|e| {
+                    io::Error::new(e.kind(), format!("cannot connect to {addr}: {e}"))
+                })?;
+                (Box::new(BufReader::new(s.try_clone()?)), Box::new(s))
+            }
+        };
+        let (tx, rx) = channel();
+        let pending: Pending = Default::default();
+        let p = pending.clone();
+        std::thread::Builder::new()
+            .name("maglev-tui-reader".into())
+            .spawn(move || read_lines(reader, p, tx))?;
+        let mut c = Self {
+            out,
+            incoming: rx,
+            next_id: 1,
+            pending,
+        };
+        if let Address::Tcp { token, .. } = address {
+            c.send("auth", json!({ "token": token }))?;
+        }
+        Ok(c)
+    }
+
+    /// Sends request `req` with the fields of `args` (an object, or null).
+    pub fn send(&mut self, req: &str, args: Value) -> io::Result<()> {
+        let id = self.next_id;
+        self.next_id += 1;
+        let mut v = json!({"v": VERSION, "req": req, "id": id});
+        if let Value::Object(extra) = args {
+            for (k, x) in extra {
+                v[k] = x;
+            }
+        }
+        if let Ok(mut p) = self.pending.lock() {
+            p.insert(id, req.to_string());
+        }
+        let mut line = v.to_string();
+        line.push('\n');
+        self.out.write_all(line.as_bytes())?;
+        self.out.flush()
+    }
+}

@@ -1,0 +1,116 @@
+//! `maglev-tui`: the live console of `maglevd serve`, or the replay of a
+//! run's MCAP log.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use maglev_calibration::BogieParams;
+use maglev_tui::app::{App, Limits, Source};
+use maglev_tui::console::{self, Driver};
+use maglev_tui::live::{Address, Connection};
+use maglev_tui::replay::Replay;
+
+#[derive(Parser)]
+#[command(
+    name = "maglev-tui",
+    about = "Monitor and operate maglevd, or replay a run's log"
+)]
+struct Cli {
+    /// The server's Unix socket (default: maglevd's default socket).
+    #[arg(long, conflicts_with = "tcp")]
+    socket: Option<PathBuf>,
+    /// The server's TCP address, HOST:PORT (needs --token-file).
+    #[arg(long, requires = "token_file")]
+    tcp: Option<String>,
+    /// The file holding the TCP token.
+    #[arg(long, requires = "tcp")]
+    token_file: Option<PathBuf>,
+    /// The bogie's parameter file (magnet layout and limits).
+    #[arg(long)]
+    params: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Replays a run's MCAP log (scrub with the arrow keys).
+    Replay {
+        file: PathBuf,
+        /// Start at this time into the run (s).
+        #[arg(long, default_value_t = 0.0)]
+        at: f64,
+    },
+}
+
+fn params(path: Option<&Path>) -> Result<BogieParams, String> {
+    match path {
+        Some(p) => BogieParams::load(p).map(|l| l.value),
+        None => BogieParams::odu_bogie(),
+    }
+    .map_err(|e| e.to_string())
+}
+
+fn address(cli: &Cli) -> Result<Address, String> {
+    match (&cli.tcp, &cli.token_file) {
+        (Some(addr), Some(file)) => {
+            let text = std::fs::read_to_string(file)
+                .map_err(|e| format!("cannot read the token file {}: {e}", file.display()))?;
+            let token = text.trim().to_string();
+            if token.is_empty() {
+                return Err(format!("the token file {} is empty", file.display()));
+            }
+            Ok(Address::Tcp {
+                addr: addr.clone(),
+                token,
+            })
+        }
+        _ => Ok(Address::Unix(
+            cli.socket
+                .clone()
+                .unwrap_or_else(maglevd::api::default_socket_path),
+        )),
+    }
+}
+
+fn prepare(cli: &Cli) -> Result<(App, Driver), String> {
+    match &cli.command {
+        Some(Command::Replay { file, at }) => {
+            let r = Replay::open(file)?;
+            Ok((r.state_at(*at), Driver::Replay(Box::new(r))))
+        }
+        None => {
+            let limits = Limits::from_params(&params(cli.params.as_deref())?);
+            let addr = address(cli)?;
+            let mut c = Connection::open(&addr).map_err(|e| e.to_string())?;
+            console::greet(&mut c).map_err(|e| format!("{}: {e}", addr.describe()))?;
+            let source = Source::Live {
+                address: addr.describe(),
+                connected: true,
+            };
+            Ok((App::new(source, limits), Driver::Live(c)))
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let (app, driver) = match prepare(&cli) {
+        Ok(x) => x,
+        Err(e) => {
+            eprintln!("maglev-tui: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let mut terminal = ratatui::init();
+    let result = console::run(&mut terminal, app, driver);
+    ratatui::restore();
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("maglev-tui: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
