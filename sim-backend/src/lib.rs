@@ -9,6 +9,7 @@ pub mod disturbance;
 pub mod faults;
 pub mod model;
 pub mod plant;
+pub mod remote;
 pub mod scenario;
 pub mod sensors;
 pub mod sim_daq;

@@ -66,6 +66,8 @@ pub struct SimDaq {
     fault_rng: Pcg64Mcg,
     safety: SafetyLog,
     on_skid: [bool; MAGNETS],
+    /// An injected loop stall also sleeps its duration (paced runs).
+    wall_clock_stalls: bool,
 }
 
 impl SimDaq {
@@ -97,6 +99,7 @@ impl SimDaq {
             fault_rng: Pcg64Mcg::seed_from_u64(0x5afe),
             safety: SafetyLog::default(),
             on_skid: [true; MAGNETS],
+            wall_clock_stalls: false,
         }
     }
 
@@ -106,6 +109,14 @@ impl SimDaq {
     pub fn set_heartbeat_watchdog(&mut self, watchdog_s: Option<f64>) {
         self.watchdog_s = watchdog_s;
         self.last_toggle_s = self.plant.time_s();
+    }
+
+    /// Whether an injected [`InjectedFault::LoopStall`] also holds the
+    /// calling thread for its duration (default: no). A paced loop then
+    /// wakes that late, as it would after a real stall; in lockstep the
+    /// stall is plant time only and the loop cannot see it.
+    pub fn set_wall_clock_stalls(&mut self, on: bool) {
+        self.wall_clock_stalls = on;
     }
 
     /// The faults to inject, at plant times.
@@ -122,6 +133,18 @@ impl SimDaq {
     /// Whether the heartbeat watchdog holds the amplifiers disabled now.
     pub fn watchdog_tripped(&self) -> bool {
         self.watchdog_tripped
+    }
+
+    /// The plant time the watchdog measures from: the heartbeat's last
+    /// toggle (or the last write with the enable line low).
+    pub fn heartbeat_last_toggle_s(&self) -> f64 {
+        self.last_toggle_s
+    }
+
+    /// Per magnet: whether its amplifier conducts now (enable line, e-stop,
+    /// watchdog and dead amplifiers taken into account).
+    pub fn amplifiers_enabled(&self) -> [bool; MAGNETS] {
+        self.plant_inputs().amplifier_enabled
     }
 
     /// The plant inputs after the amplifiers' own logic: e-stop, watchdog, dead amplifiers.
@@ -174,6 +197,9 @@ impl SimDaq {
                     let periods = (duration_s / self.plant.config().period_s).round() as u64;
                     for _ in 0..periods {
                         self.step_plant();
+                    }
+                    if self.wall_clock_stalls {
+                        std::thread::sleep(Duration::from_secs_f64(duration_s));
                     }
                 }
                 InjectedFault::EstopPress => self.faults.estop = true,
