@@ -99,6 +99,19 @@ pub struct CalibrationLimits {
     pub adc_range_v: [f64; 2],
 }
 
+impl CalibrationLimits {
+    /// The limits of a file that starts from the nominal curves (the
+    /// in-situ procedures' base when no calibration is given): a gap fit may
+    /// leave 20 um, a linear one 1 % of its full scale, as calibration/README.md's example.
+    pub fn nominal(adc_range_v: [f64; 2]) -> Self {
+        Self {
+            gap_residual_max_m: 20e-6,
+            linear_residual_max_fraction: 0.01,
+            adc_range_v,
+        }
+    }
+}
+
 /// A sensor calibration file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -224,6 +237,25 @@ impl SensorCalibration {
         let cal: Self = parse_toml(text, origin)?;
         cal.validate(origin)?;
         Ok(cal)
+    }
+
+    /// The linear record of `signal`, if the file has one.
+    pub fn linear_record(&self, signal: &str) -> Option<&LinearRecord> {
+        self.linear.iter().find(|r| r.signal == signal)
+    }
+
+    /// The gap record of `signal`, if the file has one.
+    pub fn gap_record(&self, signal: &str) -> Option<&GapRecord> {
+        self.gap.iter().find(|r| r.signal == signal)
+    }
+
+    /// Puts `record` in place of the file's record for its signal, or adds
+    /// it (a new calibration replaces, never duplicates, a sensor's record).
+    pub fn replace_linear(&mut self, record: LinearRecord) {
+        match self.linear.iter_mut().find(|r| r.signal == record.signal) {
+            Some(old) => *old = record,
+            None => self.linear.push(record),
+        }
     }
 
     /// Every rule: dates, methods, ranges inside the ADC, monotonic gap

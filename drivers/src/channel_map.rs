@@ -292,6 +292,16 @@ pub fn lab_channel_map_path() -> PathBuf {
 }
 
 impl ChannelMap {
+    /// Each analog channel's signal with the serial number of the sensor or
+    /// amplifier on it: what a sensor calibration's serials are checked against.
+    pub fn serials(&self) -> impl Iterator<Item = (&str, Option<&str>)> {
+        self.file
+            .analog_inputs
+            .iter()
+            .chain(&self.file.analog_outputs)
+            .map(|e| (e.signal.as_str(), e.serial.as_deref()))
+    }
+
     /// Reads, validates and resolves a channel map file.
     pub fn load(path: &Path) -> Result<Loaded<Self>, FileError> {
         let loaded: Loaded<ChannelMapFile> = read_toml(path)?;
