@@ -12,7 +12,7 @@ mod common;
 
 use maglev_sim::{FaultSchedule, InjectedFault, SensorKind};
 use maglevd::config::{default_config_path, Config};
-use maglevd::logger::EVENTS_TOPIC;
+use maglevd::logger::{EVENTS_TOPIC, SAMPLE_TOPIC};
 use maglevd::{Fault, Reaction, RunOptions, RunReport};
 
 /// SAFETY.md at the repository's root.
@@ -36,30 +36,105 @@ fn config() -> Config {
     Config::load(&default_config_path()).expect("config").0
 }
 
+/// When the interlock's condition begins.
+#[derive(Clone, Copy)]
+enum Onset {
+    /// The injection (AT_S when nothing is injected) plus the time the
+    /// condition takes to hold (a drift reaching its limit), known to within
+    /// `tolerance_s` (the reading at the injection has noise).
+    After { reach_s: f64, tolerance_s: f64 },
+    /// Worked out from the finished run (its log, its report): plant time (s).
+    From(fn(&RunReport) -> f64),
+}
+
+/// A step: the condition holds at the injection.
+const AT_ONCE: Onset = Onset::After {
+    reach_s: 0.0,
+    tolerance_s: 0.0,
+};
+
+/// A drift reaching its limit `reach_s` after the injection.
+const fn drift(reach_s: f64) -> Onset {
+    Onset::After {
+        reach_s,
+        tolerance_s: REACH_TOLERANCE_S,
+    }
+}
+
 struct Case {
     fault: Fault,
     inject: Option<InjectedFault>,
-    /// Time from the injection until the condition itself holds (a drift
-    /// reaching its limit); zero for steps.
-    reach_s: f64,
+    onset: Onset,
     /// A magnet the fault takes away: its corner may drop (safe-off limit),
     /// the others must land under control.
     lost: Option<usize>,
-    /// The procedure (a shipped name or a path).
-    procedure: String,
+    /// The procedure: a shipped name, or a variant written into the run's folder.
+    procedure: fn(&std::path::Path) -> String,
+    /// Changes to the shipped config for this case (None: the shipped file).
+    config: Option<fn(&mut Config)>,
     tweak: fn(&mut RunOptions),
+    /// Whether the log holds the trip (not when the log itself failed).
+    log_holds_trip: bool,
 }
 
-/// Uncertainty of `reach_s` for drifts (the reading at the onset has noise).
+impl Case {
+    /// `fault` tripped by `inject` at AT_S, on six-decentralized as shipped.
+    fn new(fault: Fault, inject: Option<InjectedFault>) -> Self {
+        Self {
+            fault,
+            inject,
+            onset: AT_ONCE,
+            lost: None,
+            procedure: |_| six(),
+            config: None,
+            tweak: none,
+            log_holds_trip: true,
+        }
+    }
+}
+
+/// Uncertainty of a drift's `reach_s` (the reading at the onset has noise).
 const REACH_TOLERANCE_S: f64 = 1e-4;
 
 fn six() -> String {
     "six-decentralized".into()
 }
 
+/// A case's run, with its folder (the log is in it) and its config.
+struct Ran {
+    r: RunReport,
+    cfg: Config,
+    _dir: tempfile::TempDir,
+}
+
+fn run_case(case: &Case) -> Ran {
+    let mut cfg = config();
+    if let Some(edit) = case.config {
+        edit(&mut cfg);
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config_file = case
+        .config
+        .map(|edit| common::config_variant(dir.path(), edit));
+    let procedure = (case.procedure)(dir.path());
+    let r = common::run_in(dir.path(), &procedure, |o| {
+        if let Some(f) = case.inject {
+            o.faults = FaultSchedule::one(AT_S, f);
+        }
+        o.config = config_file;
+        (case.tweak)(o)
+    });
+    Ran { r, cfg, _dir: dir }
+}
+
 /// Runs the case and checks everything the acceptance asks of a trip.
 fn trips(case: Case) -> RunReport {
-    let cfg = config();
+    let ran = run_case(&case);
+    check_trip(&case, ran)
+}
+
+fn check_trip(case: &Case, ran: Ran) -> RunReport {
+    let Ran { r, cfg, _dir } = ran;
     let (_, spec) = cfg
         .interlocks
         .entries()
@@ -67,13 +142,6 @@ fn trips(case: Case) -> RunReport {
         .find(|(f, _)| *f == case.fault)
         .expect("the interlock is in the config's table");
     let spec = *spec;
-    let dir = tempfile::tempdir().expect("tempdir");
-    let r = common::run_in(dir.path(), &case.procedure, |o| {
-        if let Some(f) = case.inject {
-            o.faults = FaultSchedule::one(AT_S, f);
-        }
-        (case.tweak)(o)
-    });
     let name = case.fault.name();
     assert!(!r.succeeded, "{name}: the run must fail");
     assert_eq!(r.first_fault(), case.fault, "{name}: the first fault");
@@ -81,7 +149,13 @@ fn trips(case: Case) -> RunReport {
     assert_eq!(il.reaction, spec.reaction, "{name}: the reaction");
     // Deadline: from the condition's onset to the latched trip.
     let (safety, contacts) = r.sim.expect("the simulated bench's log");
-    let onset_s = safety.first_fault_s.unwrap_or(AT_S) + case.reach_s;
+    let (onset_s, tolerance_s) = match case.onset {
+        Onset::After {
+            reach_s,
+            tolerance_s,
+        } => (safety.first_fault_s.unwrap_or(AT_S) + reach_s, tolerance_s),
+        Onset::From(f) => (f(&r), 0.0),
+    };
     let trip_s = il.first_fault_tick as f64 * r.period_s;
     let delay_s = trip_s - onset_s;
     println!(
@@ -92,8 +166,7 @@ fn trips(case: Case) -> RunReport {
         il.first_fault_magnet
     );
     assert!(
-        delay_s >= -1e-9 - REACH_TOLERANCE_S.min(case.reach_s)
-            && delay_s <= spec.deadline_s + 1e-9 + REACH_TOLERANCE_S.min(case.reach_s),
+        delay_s >= -1e-9 - tolerance_s && delay_s <= spec.deadline_s + 1e-9 + tolerance_s,
         "{name}: tripped {delay_s} s after onset, deadline {} s",
         spec.deadline_s
     );
@@ -138,7 +211,20 @@ fn trips(case: Case) -> RunReport {
         contacts.rail_contacts, [0; 6],
         "{name}: a magnet reached the rail"
     );
-    // The log holds the trip with cause and value.
+    if case.log_holds_trip {
+        assert_log_holds_trip(&r, name, spec.reaction);
+    }
+    if let Some(cap) = cfg.log.max_file_bytes {
+        let len = std::fs::metadata(&r.log_path).expect("log").len();
+        assert!(len <= cap, "{name}: the log grew to {len} bytes, cap {cap}");
+    }
+    r
+}
+
+/// The log reads back complete and holds the trip with cause and value.
+fn assert_log_holds_trip(r: &RunReport, name: &str, reaction: Reaction) {
+    let il = r.loop_report.interlocks;
+    assert_eq!(r.logger.error, None, "{name}: the log failed");
     let bytes = std::fs::read(&r.log_path).expect("log");
     let mut found = false;
     for m in mcap::MessageStream::new(&bytes).expect("stream") {
@@ -147,7 +233,7 @@ fn trips(case: Case) -> RunReport {
             let e: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
             // The first event of this fault is the trip (it may clear and rise again).
             if !found && e["event"] == "fault" && e["fault"] == name {
-                assert_eq!(e["reaction"], spec.reaction.name(), "{name}");
+                assert_eq!(e["reaction"], reaction.name(), "{name}");
                 assert!(e["value"].is_number(), "{name}: {e}");
                 assert_eq!(e["tick"], il.first_fault_tick, "{name}");
                 found = true;
@@ -155,68 +241,58 @@ fn trips(case: Case) -> RunReport {
         }
     }
     assert!(found, "{name}: no fault event in the log");
-    r
+}
+
+/// The log's samples, decoded, in order.
+fn logged_samples(r: &RunReport) -> Vec<maglevd::sample::Sample> {
+    let bytes = std::fs::read(&r.log_path).expect("log");
+    mcap::MessageStream::new(&bytes)
+        .expect("stream")
+        .map(|m| m.expect("message"))
+        .filter(|m| m.channel.topic == SAMPLE_TOPIC)
+        .map(|m| maglevd::sample::decode_cdr(&m.data).expect("a sample"))
+        .collect()
 }
 
 fn none(_: &mut RunOptions) {}
 
 #[test]
 fn estop_pressed_mid_hold_drops_the_bogie_onto_its_skids() {
-    trips(Case {
-        fault: Fault::EStop,
-        inject: Some(InjectedFault::EstopPress),
-        reach_s: 0.0,
-        lost: None,
-        procedure: six(),
-        tweak: none,
-    });
+    trips(Case::new(Fault::EStop, Some(InjectedFault::EstopPress)));
 }
 
 #[test]
 fn software_estop_mid_hold_drops_the_bogie_onto_its_skids() {
     trips(Case {
-        fault: Fault::SoftwareEStop,
-        inject: None,
-        reach_s: 0.0,
-        lost: None,
-        procedure: six(),
         tweak: |o| o.software_estop_after_s = Some(AT_S),
+        ..Case::new(Fault::SoftwareEStop, None)
     });
 }
 
 #[test]
 fn amplifier_fault_input_mid_hold_is_a_safe_off() {
-    trips(Case {
-        fault: Fault::AmplifierFault,
-        inject: Some(InjectedFault::AmplifierFaultInput),
-        reach_s: 0.0,
-        lost: None,
-        procedure: six(),
-        tweak: none,
-    });
+    trips(Case::new(
+        Fault::AmplifierFault,
+        Some(InjectedFault::AmplifierFaultInput),
+    ));
 }
 
 #[test]
 fn daq_error_on_a_read_timeout_is_a_safe_off() {
-    trips(Case {
-        fault: Fault::DaqError,
-        inject: Some(InjectedFault::DaqTimeout { duration_s: 0.01 }),
-        reach_s: 0.0,
-        lost: None,
-        procedure: six(),
-        tweak: none,
-    });
+    trips(Case::new(
+        Fault::DaqError,
+        Some(InjectedFault::DaqTimeout { duration_s: 0.01 }),
+    ));
 }
 
 #[test]
 fn current_disagree_on_a_dead_amplifier_lands_on_the_other_five() {
     let r = trips(Case {
-        fault: Fault::CurrentDisagree,
-        inject: Some(InjectedFault::AmplifierDead { magnet: 3 }),
-        reach_s: 0.0,
         lost: Some(3),
-        procedure: six(),
-        tweak: none,
+        ..Case::new(
+            Fault::CurrentDisagree,
+            Some(InjectedFault::AmplifierDead { magnet: 3 }),
+        )
     });
     assert_eq!(r.loop_report.interlocks.first_fault_magnet, 3);
 }
@@ -224,12 +300,11 @@ fn current_disagree_on_a_dead_amplifier_lands_on_the_other_five() {
 #[test]
 fn current_disagree_on_an_open_coil_lands_on_the_other_five() {
     let r = trips(Case {
-        fault: Fault::CurrentDisagree,
-        inject: Some(InjectedFault::CoilOpen { magnet: 5 }),
-        reach_s: 0.0,
         lost: Some(5),
-        procedure: six(),
-        tweak: none,
+        ..Case::new(
+            Fault::CurrentDisagree,
+            Some(InjectedFault::CoilOpen { magnet: 5 }),
+        )
     });
     assert_eq!(r.loop_report.interlocks.first_fault_magnet, 5);
 }
@@ -240,66 +315,91 @@ fn coil_over_current_on_a_drifting_monitor_is_a_safe_off() {
     // 35 A (8.75 V) is reached 2.83 ms after the onset, long before the
     // disagreement's debounce ends.
     trips(Case {
-        fault: Fault::CoilOverCurrent,
-        inject: Some(InjectedFault::SensorDrift {
-            sensor: SensorKind::Monitor,
-            index: 2,
-            v_per_s: 2000.0,
-        }),
-        reach_s: 0.00283,
-        lost: None,
-        procedure: six(),
-        tweak: none,
+        onset: drift(0.00283),
+        ..Case::new(
+            Fault::CoilOverCurrent,
+            Some(InjectedFault::SensorDrift {
+                sensor: SensorKind::Monitor,
+                index: 2,
+                v_per_s: 2000.0,
+            }),
+        )
     });
 }
 
 #[test]
 fn sensor_invalid_on_an_open_gap_sensor_lands() {
-    trips(Case {
-        fault: Fault::SensorInvalid,
-        inject: Some(InjectedFault::SensorOpen {
+    trips(Case::new(
+        Fault::SensorInvalid,
+        Some(InjectedFault::SensorOpen {
             sensor: SensorKind::Gap,
             index: 3,
         }),
-        reach_s: 0.0,
-        lost: None,
-        procedure: six(),
-        tweak: none,
-    });
+    ));
 }
 
 #[test]
 fn sensor_stuck_gap_sensor_lands() {
-    let cfg = config();
-    trips(Case {
-        fault: Fault::SensorStuck,
-        inject: Some(InjectedFault::SensorStuck {
+    // The condition is "no change for `limit` s": it holds `limit` after
+    // the freeze, which the deadline (limit + one tick) covers.
+    assert!(config().interlocks.sensor_stuck.limit.is_some());
+    trips(Case::new(
+        Fault::SensorStuck,
+        Some(InjectedFault::SensorStuck {
             sensor: SensorKind::Gap,
             index: 4,
         }),
-        // The condition is "no change for `limit` s": it holds `limit` after the freeze.
-        reach_s: 0.0,
-        lost: None,
-        procedure: six(),
-        tweak: none,
-    });
-    assert!(cfg.interlocks.sensor_stuck.limit.is_some());
+    ));
 }
 
 #[test]
 fn lateral_limit_on_a_drifting_laser_lands() {
     // 2000 V/s at 1 V/mm: the 5 mm limit is reached 2.5 ms after the onset.
     trips(Case {
-        fault: Fault::LateralLimit,
-        inject: Some(InjectedFault::SensorDrift {
-            sensor: SensorKind::Lateral,
-            index: 1,
-            v_per_s: 2000.0,
-        }),
-        reach_s: 0.0025,
-        lost: None,
-        procedure: six(),
-        tweak: none,
+        onset: drift(0.0025),
+        ..Case::new(
+            Fault::LateralLimit,
+            Some(InjectedFault::SensorDrift {
+                sensor: SensorKind::Lateral,
+                index: 1,
+                v_per_s: 2000.0,
+            }),
+        )
+    });
+}
+
+/// The first logged tick a laser read beyond the lateral limit.
+fn lateral_crossing_s(r: &RunReport) -> f64 {
+    let limit = config().interlocks.lateral_limit.limit.expect("a limit");
+    logged_samples(r)
+        .iter()
+        .find(|s| s.lateral_m.iter().any(|y| y.abs() > limit))
+        .map(|s| s.time_s)
+        .expect("a laser passed the limit")
+}
+
+#[test]
+fn lateral_limit_on_a_wind_gust_three_times_the_dissertations_lands() {
+    // 3 x 471.18 N (Sec. 3.5.3) = 1413.54 N, the same 1-cosine rise of
+    // 0.25 s, 1 s into the hold: the magnets' passive lateral guidance
+    // (Eq. 2.21) lets the bogie pass 5 mm about 0.26 s later, and the
+    // interlock lands it.
+    trips(Case {
+        onset: Onset::From(lateral_crossing_s),
+        procedure: |dir| {
+            common::procedure_variant(
+                dir,
+                "wind-gust-six-decentralized",
+                &[
+                    ("duration_s = 15.0", "duration_s = 4.0"),
+                    (
+                        "amplitude_n = 471.18, start_s = 1.0, duration_s = 12.0",
+                        "amplitude_n = 1413.54, start_s = 1.0, duration_s = 2.0",
+                    ),
+                ],
+            )
+        },
+        ..Case::new(Fault::LateralLimit, None)
     });
 }
 
@@ -311,17 +411,234 @@ fn gap_below_min_safe_on_a_gap_sensor_jump_lands() {
     // nominal - min_safe; the interlock is the backstop for jumps and for
     // the stages without that check.)
     trips(Case {
-        fault: Fault::GapBelowMinSafe,
-        inject: Some(InjectedFault::SensorDrift {
-            sensor: SensorKind::Gap,
-            index: 1,
-            v_per_s: -30_000.0,
-        }),
-        reach_s: 0.0001,
-        lost: None,
-        procedure: six(),
-        tweak: none,
+        onset: drift(0.0001),
+        ..Case::new(
+            Fault::GapBelowMinSafe,
+            Some(InjectedFault::SensorDrift {
+                sensor: SensorKind::Gap,
+                index: 1,
+                v_per_s: -30_000.0,
+            }),
+        )
     });
+}
+
+#[test]
+fn gap_above_max_safe_on_a_gap_sensor_jump_lands_on_the_other_five() {
+    // The reading jumps by +5 V (+12.5 mm, from 10 mm to 22.5 mm, past the
+    // skids' travel) one tick after the onset, and goes out of band on the
+    // next. The magnet's controller would pull it to the rail chasing that
+    // reading: the landing de-energizes magnet 1 and lands on the others.
+    let r = trips(Case {
+        onset: drift(0.0001),
+        lost: Some(1),
+        ..Case::new(
+            Fault::GapAboveMaxSafe,
+            Some(InjectedFault::SensorDrift {
+                sensor: SensorKind::Gap,
+                index: 1,
+                v_per_s: 50_000.0,
+            }),
+        )
+    });
+    assert_eq!(r.loop_report.interlocks.first_fault_magnet, 1);
+}
+
+/// The lowered thermal rating of `coil_thermal_of_a_30_percent_payload_lands`:
+/// above what the middle magnets carry in the hold (13.8 A; the lift's
+/// higher currents reach less through a 3 s model), below what they carry
+/// with a payload of +30 % (13.8 A x sqrt(1.3) = 15.8 A).
+const THERMAL_LIMIT_A: f64 = 14.5;
+const THERMAL_TIME_CONSTANT_S: f64 = 3.0;
+
+/// The first tick at which a coil's I^2 t state, replayed from the logged
+/// monitor currents through the model SAFETY.md states, passes the rating.
+fn thermal_crossing_s(r: &RunReport) -> f64 {
+    let mut model = maglevd::interlock::CoilThermal::new(r.period_s, THERMAL_TIME_CONSTANT_S);
+    for s in logged_samples(r) {
+        model.update(&s.current_a);
+        if model
+            .theta_a2
+            .iter()
+            .any(|t| *t > THERMAL_LIMIT_A * THERMAL_LIMIT_A)
+        {
+            return s.time_s;
+        }
+    }
+    panic!("no coil passed its rating in the log")
+}
+
+#[test]
+fn coil_thermal_of_a_30_percent_payload_lands() {
+    // A payload of +30 % (680 kg) 1 s into the hold raises the middle
+    // coils' current to ~15.8 A; with a rating of 14.5 A RMS over a 3 s
+    // model they pass it well within the hold, and the trip lands the bogie.
+    let r = trips(Case {
+        onset: Onset::From(thermal_crossing_s),
+        procedure: |dir| {
+            common::procedure_variant(
+                dir,
+                "payload-step-six-decentralized",
+                &[("mass_kg = 340.0", "mass_kg = 680.1")],
+            )
+        },
+        config: Some(|c| {
+            c.interlocks.coil_thermal.limit = Some(THERMAL_LIMIT_A);
+            c.interlocks.coil_thermal_time_constant_s = THERMAL_TIME_CONSTANT_S;
+        }),
+        ..Case::new(Fault::CoilThermal, None)
+    });
+    let il = r.loop_report.interlocks;
+    let trip_s = il.first_fault_tick as f64 * r.period_s;
+    // The payload lands at 2.35 + 1.0 s: the trip is its doing, not the lift's.
+    assert!(trip_s > 3.35 + 0.5, "tripped at {trip_s} s");
+    assert!(il.first_fault_value > THERMAL_LIMIT_A && il.first_fault_value < 15.8);
+}
+
+#[test]
+fn flux_over_limit_on_a_drifting_hall_sensor_lands() {
+    // Hall 2 reads the hold's ~0.49 T (4.9 V at 10 V/T; the middle magnets
+    // carry more) and drifts up at 2000 V/s (0.2 T per ms): 0.9 T about
+    // 2.05 ms after the onset, before the gap-from-flux disagreement's
+    // 10 ms debounce ends.
+    let r = trips(Case {
+        onset: Onset::After {
+            reach_s: 0.00205,
+            tolerance_s: 0.0002,
+        },
+        ..Case::new(
+            Fault::FluxOverLimit,
+            Some(InjectedFault::SensorDrift {
+                sensor: SensorKind::Hall,
+                index: 2,
+                v_per_s: 2000.0,
+            }),
+        )
+    });
+    assert_eq!(r.loop_report.interlocks.first_fault_magnet, 2);
+}
+
+#[test]
+fn gap_flux_disagree_on_a_slowly_drifting_gap_sensor_lands_on_the_other_five() {
+    // Gap sensor 2 drifts up at 4 V/s (10 mm/s). Its controller holds the
+    // reading on the setpoint, so the hold's gap-error check sees nothing
+    // and the true gap closes by the drift; B and I tell the true gap
+    // (Eq. 2.55): the 2 mm limit is reached 0.2 s after the onset (within
+    // 5 ms: Hall noise), the trip follows its 10 ms debounce, and magnet 2
+    // is de-energized for the landing (its reading is not to be trusted).
+    let r = trips(Case {
+        onset: Onset::After {
+            reach_s: 0.2,
+            tolerance_s: 0.005,
+        },
+        lost: Some(2),
+        ..Case::new(
+            Fault::GapFluxDisagree,
+            Some(InjectedFault::SensorDrift {
+                sensor: SensorKind::Gap,
+                index: 2,
+                v_per_s: 4.0,
+            }),
+        )
+    });
+    assert_eq!(r.loop_report.interlocks.first_fault_magnet, 2);
+}
+
+#[test]
+fn wakeup_latency_after_a_loop_stall_lands() {
+    // Paced (wall-clock time): the daemon stalls for 40 ms inside one read,
+    // so the next tick wakes ~40 ms after its deadline, past the limit: the
+    // trip is that tick. A real-time test on a shared CI host without
+    // SCHED_FIFO, which wakes the loop several ms late under load: the
+    // config raises the limit from the bench's 2 ms to 20 ms, the
+    // amplifiers' watchdog from 5 ms to 0.1 s (so the controlled landing,
+    // not the watchdog, is what is tested) and tolerates overruns, with
+    // the reaction `land` (shipped: `warn`, as the overrun interlock lands
+    // first with the shipped `max_consecutive_overruns`). An
+    // attempt the host itself woke late before the stall proves nothing
+    // about the stall and is run again, at most three times in all.
+    let case = Case {
+        tweak: |o| o.paced = true,
+        config: Some(|c| {
+            c.interlocks.wakeup_latency.limit = Some(0.02);
+            c.interlocks.wakeup_latency.reaction = Reaction::Land;
+            c.interlocks.heartbeat_watchdog_s = 0.1;
+            c.rt_loop.max_consecutive_overruns = u32::MAX;
+        }),
+        ..Case::new(
+            Fault::WakeupLatency,
+            Some(InjectedFault::LoopStall { duration_s: 0.04 }),
+        )
+    };
+    for attempt in 1..=3 {
+        let ran = run_case(&case);
+        let il = ran.r.loop_report.interlocks;
+        let host_late = il.first_fault_tick as f64 * ran.r.period_s < AT_S - 1e-9
+            && matches!(
+                il.first_fault,
+                Fault::WakeupLatency | Fault::OverrunsRepeated
+            );
+        if host_late && attempt < 3 {
+            println!(
+                "attempt {attempt}: the host woke the loop {:.2} ms late at {:.4} s, before the stall: again",
+                il.first_fault_value * 1e3,
+                il.first_fault_tick as f64 * ran.r.period_s
+            );
+            continue;
+        }
+        check_trip(&case, ran);
+        return;
+    }
+}
+
+/// The cap of the logger-failure tests: the header, the recorded files and
+/// about 3.5 s of samples (~4.2 MB of zstd chunks at 256 KiB each before
+/// compression).
+const LOG_CAP_BYTES: u64 = 4_200_000;
+
+fn capped_log(c: &mut Config) {
+    c.log.max_file_bytes = Some(LOG_CAP_BYTES);
+    c.log.chunk_size_bytes = 256 * 1024;
+}
+
+/// The tick of the sample the logger was writing when its write failed.
+fn logger_failure_s(r: &RunReport) -> f64 {
+    let tick = r.logger.failed_at_tick.expect("the logger failed");
+    tick as f64 * r.period_s
+}
+
+#[test]
+fn logger_failure_on_a_full_log_lands() {
+    // The log may not pass 4.2 MB: a write past it fails as on a full disk,
+    // the logger flags it, and the loop lands on its next tick (the logger
+    // writes behind the loop by at most the sample ring, the deadline).
+    let r = trips(Case {
+        onset: Onset::From(logger_failure_s),
+        config: Some(capped_log),
+        log_holds_trip: false,
+        ..Case::new(Fault::LoggerFailure, None)
+    });
+    let e = r.logger.error.as_deref().expect("the logger's error");
+    assert!(e.contains("max_file_bytes"), "{e}");
+    assert!(r.summary_text().contains("LOG FAILED"));
+}
+
+#[test]
+fn logger_failure_with_reaction_warn_runs_on() {
+    // `reaction = "warn"`: the same failure is reported and the run goes on.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = common::config_variant(dir.path(), |c| {
+        capped_log(c);
+        c.interlocks.logger_failure.reaction = Reaction::Warn;
+    });
+    let r = common::run_in(dir.path(), &six(), |o| o.config = Some(cfg));
+    assert!(r.succeeded, "the run goes on and succeeds");
+    assert_eq!(r.first_fault(), Fault::None);
+    assert!(r.logger.error.is_some());
+    assert!(r.summary_text().contains("LOG FAILED"));
+    let (safety, contacts) = r.sim.expect("the bench");
+    assert!(safety.max_touchdown_speed_m_s() < LAND_TOUCHDOWN_MAX_M_S);
+    assert_eq!(contacts.rail_contacts, [0; 6]);
 }
 
 /// The config's interlock table, SAFETY.md's table and this file agree:

@@ -5,7 +5,12 @@
 //! (the run report's `compute_ns`) side by side with the telemetry lines
 //! each client received.
 //!
-//! Goal: p99.9 with 16 clients no more than a few percent worse than with none.
+//! Two hosts: the shipped config (normal scheduling, the loop free to
+//! migrate), and a real-time host's (`[realtime]` mlockall, SCHED_FIFO 80,
+//! the loop pinned to the last CPU and every other thread, the clients'
+//! included, kept off it: `maglevd::affinity`). The goal is the real-time
+//! host's: p99.9 with 16 clients no more than a few percent worse than with
+//! none. A host that refuses SCHED_FIFO or the pinning prints why.
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
@@ -82,7 +87,11 @@ struct Case {
     compute_p999_ns: u64,
     compute_p99_ns: u64,
     overruns: u64,
+    wake_latency_p99_ns: u64,
+    wake_latency_max_ns: u64,
     lines: Vec<u64>,
+    /// The real-time options the OS refused (the run's `realtime_warnings`).
+    realtime_warnings: Vec<String>,
 }
 
 fn run_case(socket: &Path, subscribers: usize, runs_before: u64) -> Case {
@@ -125,24 +134,46 @@ fn run_case(socket: &Path, subscribers: usize, runs_before: u64) -> Case {
         compute_p999_ns: last["compute_ns"]["p999"].as_u64().unwrap(),
         compute_p99_ns: last["compute_ns"]["p99"].as_u64().unwrap(),
         overruns: last["overruns"].as_u64().unwrap_or(0),
+        wake_latency_p99_ns: last["latency_ns"]["p99"].as_u64().unwrap_or(0),
+        wake_latency_max_ns: last["latency_ns"]["max"].as_u64().unwrap_or(0),
         lines,
+        realtime_warnings: last["realtime_warnings"]
+            .as_array()
+            .map(|w| {
+                w.iter()
+                    .filter_map(|s| s.as_str().map(String::from))
+                    .collect()
+            })
+            .unwrap_or_default(),
     }
 }
 
-fn main() {
-    let dir = tempfile::tempdir().expect("tempdir");
+/// The shipped config, with absolute paths and overruns counted rather
+/// than fatal (a shared bench machine is no real-time host), plus `extra`
+/// edits (`from`, `to`).
+fn config_text(extra: &[(&str, &str)]) -> String {
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let config = std::fs::read_to_string(manifest.join("maglevd.toml"))
+    let mut config = std::fs::read_to_string(manifest.join("maglevd.toml"))
         .expect("shipped config")
         .replace(
             "\"../calibration",
             &format!("\"{}", manifest.join("../calibration").display()),
         )
-        // A shared bench machine is no real-time host: overruns are counted, not fatal.
         .replace(
             "max_consecutive_overruns = 10",
             "max_consecutive_overruns = 1000000000",
         );
+    for (from, to) in extra {
+        assert!(config.contains(from), "the shipped config has no `{from}`");
+        config = config.replace(from, to);
+    }
+    config
+}
+
+/// One in-process server on `config`: a run without subscribers, then one
+/// with 16.
+fn serve_cases(config: &str) -> (Case, Case) {
+    let dir = tempfile::tempdir().expect("tempdir");
     let config_path = dir.path().join("maglevd.toml");
     std::fs::write(&config_path, config).expect("config");
     let socket: PathBuf = dir.path().join("maglevd.sock");
@@ -170,29 +201,81 @@ fn main() {
     let busy = run_case(&socket, CLIENTS, 1);
     stop.store(true, Ordering::Relaxed);
     let _ = server.join();
+    (quiet, busy)
+}
 
+fn print_host(name: &str, quiet: &Case, busy: &Case, goal: bool) {
     let us = |ns: u64| ns as f64 / 1000.0;
     let worse = (busy.compute_p999_ns as f64 / quiet.compute_p999_ns.max(1) as f64 - 1.0) * 100.0;
     let (lo, hi) = (
         busy.lines.iter().min().copied().unwrap_or(0),
         busy.lines.iter().max().copied().unwrap_or(0),
     );
-    println!("api clients ({PROCEDURE}, paced, in-process serve):");
+    println!("{name}:");
+    for w in &quiet.realtime_warnings {
+        println!("  refused: {w}");
+    }
     println!(
         "  no clients:            compute p99 {:7.2} us  p99.9 {:7.2} us  overruns {:5}  telemetry lines per client: -",
         us(quiet.compute_p99_ns),
         us(quiet.compute_p999_ns),
         quiet.overruns
     );
+    for (label, c) in [
+        ("no clients".to_string(), quiet),
+        (format!("{CLIENTS} clients"), busy),
+    ] {
+        println!(
+            "  wake-up latency, {label}: p99 {:7.2} us  max {:8.2} us",
+            us(c.wake_latency_p99_ns),
+            us(c.wake_latency_max_ns)
+        );
+    }
     println!(
-        "  {CLIENTS} clients at {RATE_HZ} Hz: compute p99 {:7.2} us  p99.9 {:7.2} us  overruns {:5}  telemetry lines per client: {lo}..{hi} ({:?})",
+        "  {CLIENTS} clients at {RATE_HZ} Hz: compute p99 {:7.2} us  p99.9 {:7.2} us  overruns {:5}  telemetry lines per client: {lo}..{hi}",
         us(busy.compute_p99_ns),
         us(busy.compute_p999_ns),
         busy.overruns,
-        busy.lines
     );
+    let verdict = match (goal, worse <= 5.0) {
+        (false, _) => "(no goal on this host)",
+        (true, true) => "met",
+        (true, false) => "NOT MET",
+    };
     println!(
-        "  p99.9 with {CLIENTS} clients: {worse:+.1} % vs none   (goal: no more than a few percent worse with {CLIENTS} clients) {}",
-        if worse <= 5.0 { "met" } else { "NOT MET" }
+        "  p99.9 with {CLIENTS} clients: {worse:+.1} % vs none   (goal on the real-time host: <= +5 %) {verdict}"
+    );
+}
+
+fn main() {
+    println!("api clients ({PROCEDURE}, paced, in-process serve):");
+    let (quiet, busy) = serve_cases(&config_text(&[]));
+    print_host(
+        "shipped config (normal scheduling, no pinning)",
+        &quiet,
+        &busy,
+        false,
+    );
+
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if cpus < 2 {
+        println!("real-time host: skipped, one CPU (the loop needs one of its own)");
+        return;
+    }
+    let loop_cpu = cpus - 1;
+    // The bench's own threads (its 16 clients) are others too.
+    maglevd::affinity::keep_current_thread_off(loop_cpu)
+        .expect("keep the clients off the loop's CPU");
+    let cpu_line = format!("cpu = {loop_cpu}");
+    let (quiet, busy) = serve_cases(&config_text(&[
+        ("mlockall = false", "mlockall = true"),
+        ("# sched_fifo_priority = 80", "sched_fifo_priority = 80"),
+        ("# cpu = 1", &cpu_line),
+    ]));
+    print_host(
+        &format!("real-time host (mlockall, SCHED_FIFO 80, loop alone on CPU {loop_cpu})"),
+        &quiet,
+        &busy,
+        quiet.realtime_warnings.is_empty(),
     );
 }

@@ -19,12 +19,38 @@ pub struct Config {
     pub channel_map: PathBuf,
     /// Where `maglevd run NAME` looks for `NAME.toml`.
     pub procedures_dir: PathBuf,
+    /// The sensor calibration file a run uses when `--sensor-calibration`
+    /// names none (calibration/README.md); absent: the nominal curves.
+    pub sensor_calibration: Option<PathBuf>,
     #[serde(rename = "loop")]
     pub rt_loop: LoopConfig,
     pub realtime: RealtimeConfig,
     pub log: LogConfig,
     /// The interlock table (issue 5, SAFETY.md).
     pub interlocks: InterlocksConfig,
+    /// Which backends refuse to run on the nominal curves.
+    pub require_sensor_calibration: RequireSensorCalibration,
+}
+
+/// Per backend, whether a run needs a sensor calibration file. The lab's
+/// sensors are not their data sheets' (offsets, gains, the probes' bow):
+/// the comedi backend always needs one, and the file refuses `comedi = false`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RequireSensorCalibration {
+    /// The simulated bogie (its sensors are nominal unless `--sim-sensor-errors`).
+    pub sim: bool,
+    /// The lab's boards.
+    pub comedi: bool,
+}
+
+impl Default for RequireSensorCalibration {
+    fn default() -> Self {
+        Self {
+            sim: false,
+            comedi: true,
+        }
+    }
 }
 
 /// One interlock as data: its limit, how long its condition must hold
@@ -57,8 +83,8 @@ impl InterlockSpec {
 /// The interlock table: one entry per fault, named as the fault is in the
 /// log (`Fault::name`), each proven by a test in `tests/interlocks.rs`.
 /// Faults outside it keep their built-in limits and reactions (SAFETY.md
-/// lists them): overruns, stage failures, operator aborts, and the checks
-/// without an end-to-end test yet (`gap_above_max_safe`, `coil_thermal`).
+/// lists them): monitor readings out of band, overruns, stage failures and
+/// operator aborts.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct InterlocksConfig {
@@ -66,9 +92,14 @@ pub struct InterlocksConfig {
     /// has not toggled for this long (s).
     pub heartbeat_watchdog_s: f64,
     /// Time constant of each coil's I^2 t thermal model (s; the
-    /// `coil_thermal` check, built in, Land, limit the continuous rating).
+    /// `coil_thermal` entry's limit is the RMS current it may settle at).
     pub coil_thermal_time_constant_s: f64,
+    /// `gap_flux_disagree` judges a magnet only while its monitored current
+    /// is at least this (A): below it B is a few Hall noise steps and the
+    /// gap from Eq. 2.55 means nothing.
+    pub gap_flux_min_current_a: f64,
     pub gap_below_min_safe: InterlockSpec,
+    pub gap_above_max_safe: InterlockSpec,
     pub lateral_limit: InterlockSpec,
     pub coil_over_current: InterlockSpec,
     pub current_disagree: InterlockSpec,
@@ -78,15 +109,22 @@ pub struct InterlocksConfig {
     pub sensor_invalid: InterlockSpec,
     pub sensor_stuck: InterlockSpec,
     pub daq_error: InterlockSpec,
+    pub coil_thermal: InterlockSpec,
+    pub flux_over_limit: InterlockSpec,
+    pub gap_flux_disagree: InterlockSpec,
+    pub wakeup_latency: InterlockSpec,
+    pub logger_failure: InterlockSpec,
 }
 
 impl Default for InterlocksConfig {
     fn default() -> Self {
-        use Reaction::{Land, SafeOff};
+        use Reaction::{Land, SafeOff, Warn};
         Self {
             heartbeat_watchdog_s: 0.005,
             coil_thermal_time_constant_s: 60.0,
+            gap_flux_min_current_a: 5.0,
             gap_below_min_safe: InterlockSpec::new(None, 0.0, Land, 0.0002),
+            gap_above_max_safe: InterlockSpec::new(None, 0.0, Land, 0.0002),
             lateral_limit: InterlockSpec::new(Some(0.005), 0.001, Land, 0.0012),
             coil_over_current: InterlockSpec::new(None, 0.0, SafeOff, 0.0002),
             current_disagree: InterlockSpec::new(Some(4.0), 0.02, Land, 0.030),
@@ -96,15 +134,21 @@ impl Default for InterlocksConfig {
             sensor_invalid: InterlockSpec::new(None, 0.0, Land, 0.0002),
             sensor_stuck: InterlockSpec::new(Some(0.05), 0.0, Land, 0.0502),
             daq_error: InterlockSpec::new(None, 0.0, SafeOff, 0.0002),
+            coil_thermal: InterlockSpec::new(None, 0.0, Land, 0.0002),
+            flux_over_limit: InterlockSpec::new(Some(0.9), 0.0, Land, 0.0002),
+            gap_flux_disagree: InterlockSpec::new(Some(0.002), 0.01, Land, 0.02),
+            wakeup_latency: InterlockSpec::new(Some(0.002), 0.0, Warn, 0.0002),
+            logger_failure: InterlockSpec::new(None, 0.0, Land, 1.64),
         }
     }
 }
 
 impl InterlocksConfig {
     /// Every entry with its fault, in table order.
-    pub fn entries(&self) -> [(Fault, &InterlockSpec); 10] {
+    pub fn entries(&self) -> [(Fault, &InterlockSpec); 16] {
         [
             (Fault::GapBelowMinSafe, &self.gap_below_min_safe),
+            (Fault::GapAboveMaxSafe, &self.gap_above_max_safe),
             (Fault::LateralLimit, &self.lateral_limit),
             (Fault::CoilOverCurrent, &self.coil_over_current),
             (Fault::CurrentDisagree, &self.current_disagree),
@@ -114,6 +158,11 @@ impl InterlocksConfig {
             (Fault::SensorInvalid, &self.sensor_invalid),
             (Fault::SensorStuck, &self.sensor_stuck),
             (Fault::DaqError, &self.daq_error),
+            (Fault::CoilThermal, &self.coil_thermal),
+            (Fault::FluxOverLimit, &self.flux_over_limit),
+            (Fault::GapFluxDisagree, &self.gap_flux_disagree),
+            (Fault::WakeupLatency, &self.wakeup_latency),
+            (Fault::LoggerFailure, &self.logger_failure),
         ]
     }
 }
@@ -155,6 +204,10 @@ pub struct LogConfig {
     pub zstd_level: u32,
     /// A chunk is closed when it reaches this many bytes (before compression).
     pub chunk_size_bytes: u64,
+    /// The largest a run's log file may grow (bytes); absent: no cap. A
+    /// write past it fails as a full disk would: the `logger_failure`
+    /// interlock reacts.
+    pub max_file_bytes: Option<u64>,
 }
 
 impl Default for LoopConfig {
@@ -176,6 +229,7 @@ impl Default for LogConfig {
             flush_interval_s: 1.0,
             zstd_level: 3,
             chunk_size_bytes: 4 << 20,
+            max_file_bytes: None,
         }
     }
 }
@@ -213,6 +267,8 @@ impl Default for Config {
             realtime: RealtimeConfig::default(),
             log: LogConfig::default(),
             interlocks: InterlocksConfig::default(),
+            sensor_calibration: None,
+            require_sensor_calibration: RequireSensorCalibration::default(),
         }
     }
 }
@@ -228,7 +284,11 @@ impl Config {
         let loaded = read_toml::<Config>(path)?;
         let mut c = loaded.value;
         let base = path.parent().unwrap_or(Path::new("."));
-        for p in [&mut c.params, &mut c.channel_map, &mut c.procedures_dir] {
+        let calibration = c.sensor_calibration.as_mut();
+        for p in [&mut c.params, &mut c.channel_map, &mut c.procedures_dir]
+            .into_iter()
+            .chain(calibration)
+        {
             if p.is_relative() {
                 *p = base.join(&*p);
             }
@@ -237,6 +297,30 @@ impl Config {
         // `log.dir` stays relative to the working directory, like `--log-dir`.
         c.validate(path)?;
         Ok((c, loaded.sha256_hex))
+    }
+
+    /// The checks that need the parameter file: the flux limit must be
+    /// reachable (inside the Hall sensors' range, where a reading is still
+    /// valid) and at most the iron's saturation.
+    pub fn check_against_params(
+        &self,
+        file: &Path,
+        params: &maglev_calibration::BogieParams,
+    ) -> Result<(), FileError> {
+        let mut c = Checker::new(file);
+        let hall_max_t = params.sensors.hall_sensor.range_t[1];
+        let sat_t = params.magnet.saturation_flux_density_t;
+        let flux_t = self.interlocks.flux_over_limit.limit.unwrap_or(sat_t);
+        c.require(
+            flux_t < hall_max_t && flux_t <= sat_t,
+            "interlocks.flux_over_limit.limit",
+            flux_t,
+            &format!(
+                "must be below the Hall sensors' range ({hall_max_t} T, beyond it a reading is \
+                 sensor_invalid) and at most magnet.saturation_flux_density_t ({sat_t} T)"
+            ),
+        );
+        c.finish()
     }
 
     pub fn validate(&self, file: &Path) -> Result<(), FileError> {
@@ -283,6 +367,20 @@ impl Config {
             self.log.chunk_size_bytes,
             "must be at least 4096",
         );
+        if let Some(b) = self.log.max_file_bytes {
+            c.require(
+                b >= 65_536,
+                "log.max_file_bytes",
+                b,
+                "must be at least 65536 (the header and the recorded files come first)",
+            );
+        }
+        c.require(
+            self.require_sensor_calibration.comedi,
+            "require_sensor_calibration.comedi",
+            self.require_sensor_calibration.comedi,
+            "must be true: the lab's sensors are not their data sheets' curves, so the comedi backend never runs on nominal ones",
+        );
         let il = &self.interlocks;
         c.require(
             il.heartbeat_watchdog_s.is_finite() && il.heartbeat_watchdog_s >= 2.0 / l.rate_hz,
@@ -295,6 +393,12 @@ impl Config {
             "interlocks.coil_thermal_time_constant_s",
             il.coil_thermal_time_constant_s,
             "must be above zero",
+        );
+        c.require(
+            il.gap_flux_min_current_a.is_finite() && il.gap_flux_min_current_a > 0.0,
+            "interlocks.gap_flux_min_current_a",
+            il.gap_flux_min_current_a,
+            "must be above zero (at zero current Eq. 2.55 gives no gap)",
         );
         for (f, spec) in il.entries() {
             let field = |x: &str| format!("interlocks.{}.{x}", f.name());
@@ -326,5 +430,47 @@ impl Config {
             );
         }
         c.finish()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_flux_limit_the_hall_sensors_cannot_read_is_refused() {
+        let params = maglev_calibration::BogieParams::odu_bogie().expect("the parameter file");
+        let file = Path::new("maglevd.toml");
+        let mut c = Config::default();
+        assert!(c.check_against_params(file, &params).is_ok());
+        // Absent: the saturation limit, 1.6 T, beyond the Hall sensors' 1 T.
+        c.interlocks.flux_over_limit.limit = None;
+        let e = c
+            .check_against_params(file, &params)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("interlocks.flux_over_limit.limit") && e.contains("1.6"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_shipped_interlock_table_is_the_built_in_default_written_out() {
+        let (c, _) = Config::load(&default_config_path()).expect("the shipped config");
+        assert_eq!(c.interlocks, InterlocksConfig::default());
+        let mut names: Vec<&str> = c
+            .interlocks
+            .entries()
+            .iter()
+            .map(|(f, _)| f.name())
+            .collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(
+            names.len(),
+            c.interlocks.entries().len(),
+            "one entry per fault"
+        );
     }
 }

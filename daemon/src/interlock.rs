@@ -90,10 +90,22 @@ pub enum Fault {
     /// An active magnet's gap sensor reads the same raw value for longer
     /// than the limit allows (noise alone moves it every few ticks).
     SensorStuck = 17,
+    /// An active magnet's flux density (Hall) above the configured limit,
+    /// which must sit below the Hall sensor's range and the iron's
+    /// saturation (`magnet.saturation_flux_density_t`).
+    FluxOverLimit = 18,
+    /// An energized magnet's eddy-current gap reading disagrees with the gap
+    /// its flux density and current imply (Eq. 2.55 inverted,
+    /// `MagnetModel::gap_from_flux_m`) by more than the limit.
+    GapFluxDisagree = 19,
+    /// The loop woke up later than the limit after its deadline (paced runs).
+    WakeupLatency = 20,
+    /// The logger thread could not write the log (disk full, write error).
+    LoggerFailure = 21,
 }
 
 impl Fault {
-    pub const ALL: [Fault; 17] = [
+    pub const ALL: [Fault; 21] = [
         Fault::GapBelowMinSafe,
         Fault::GapAboveMaxSafe,
         Fault::SensorInvalid,
@@ -111,10 +123,14 @@ impl Fault {
         Fault::CurrentDisagree,
         Fault::LateralLimit,
         Fault::SensorStuck,
+        Fault::FluxOverLimit,
+        Fault::GapFluxDisagree,
+        Fault::WakeupLatency,
+        Fault::LoggerFailure,
     ];
 
     /// One slot per discriminant (`Fault as usize`), for the loop's tables.
-    pub const SLOTS: usize = 18;
+    pub const SLOTS: usize = 22;
 
     pub fn name(self) -> &'static str {
         match self {
@@ -136,6 +152,10 @@ impl Fault {
             Self::CurrentDisagree => "current_disagree",
             Self::LateralLimit => "lateral_limit",
             Self::SensorStuck => "sensor_stuck",
+            Self::FluxOverLimit => "flux_over_limit",
+            Self::GapFluxDisagree => "gap_flux_disagree",
+            Self::WakeupLatency => "wakeup_latency",
+            Self::LoggerFailure => "logger_failure",
         }
     }
 
@@ -154,13 +174,26 @@ impl Fault {
             | Self::CoilThermal
             | Self::CurrentDisagree
             | Self::LateralLimit
-            | Self::SensorStuck => Reaction::Land,
+            | Self::SensorStuck
+            | Self::FluxOverLimit
+            | Self::GapFluxDisagree
+            | Self::WakeupLatency
+            | Self::LoggerFailure => Reaction::Land,
             Self::EStop
             | Self::SoftwareEStop
             | Self::AmplifierFault
             | Self::DaqError
             | Self::CoilOverCurrent => Reaction::SafeOff,
         }
+    }
+
+    /// Whether the fault indicts the magnet's own gap measurement while the
+    /// magnet carries current: a reading beyond the skids' travel, or one the
+    /// flux density contradicts. Its controller would then pull the magnet
+    /// towards the rail chasing a wrong reading, so the landing de-energizes
+    /// that magnet and lands on the others.
+    pub fn distrusts_gap_sensor(self) -> bool {
+        matches!(self, Self::GapAboveMaxSafe | Self::GapFluxDisagree)
     }
 
     pub fn from_name(name: &str) -> Option<Fault> {

@@ -5,9 +5,11 @@
 //! per tick to an MCAP logger on another thread ([`logger`]). [`run`] ties
 //! it together for the CLI and the end-to-end tests.
 
+pub mod affinity;
 pub mod api;
 pub mod config;
 pub mod histogram;
+pub mod insitu;
 pub mod interlock;
 pub mod logger;
 pub mod procedure;

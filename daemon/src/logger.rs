@@ -15,13 +15,20 @@
 //! of tick N is stamped a few ns after sample N. The file is finalized on a
 //! normal end, on SIGINT/SIGTERM (the run lands first), and when a thread
 //! panics (the handle's `Drop`, or the loop's abandoned ring).
+//!
+//! A write that fails (disk full, I/O error, the `log.max_file_bytes` cap)
+//! raises the handle's failure flag, which the loop reads every tick as the
+//! `logger_failure` interlock; from then on the logger stops writing but
+//! keeps draining the rings, so the loop never waits for a dead log, and
+//! the report carries the error.
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::PathBuf;
-use std::sync::mpsc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -62,6 +69,41 @@ pub struct LoggerSetup {
     pub flush_interval: Duration,
     pub zstd_level: u32,
     pub chunk_size_bytes: u64,
+    /// `log.max_file_bytes`: the file may not grow past this (None: no cap).
+    pub max_file_bytes: Option<u64>,
+}
+
+/// The log file, refusing to grow past its cap as a full disk would.
+struct LogFile {
+    file: File,
+    cap: Option<u64>,
+    pos: u64,
+}
+
+impl Write for LogFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if let Some(cap) = self.cap {
+            if self.pos + buf.len() as u64 > cap {
+                return Err(std::io::Error::other(format!(
+                    "the log would pass log.max_file_bytes ({cap} bytes)"
+                )));
+            }
+        }
+        let n = self.file.write(buf)?;
+        self.pos += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.flush()
+    }
+}
+
+impl Seek for LogFile {
+    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+        self.pos = self.file.seek(to)?;
+        Ok(self.pos)
+    }
 }
 
 /// A copy of the loop's samples and events for the operator API's
@@ -131,24 +173,36 @@ pub struct LoggerReport {
     /// CPU time the logger thread used (s).
     pub cpu_s: f64,
     pub wall_s: f64,
+    /// The first write that failed (the log is incomplete from there on),
+    /// and the tick of the sample being logged when it did.
+    pub error: Option<String>,
+    pub failed_at_tick: Option<u64>,
 }
 
 /// The running logger: finish it with [`LoggerHandle::finish`]; dropping it
 /// (on an error path or a panic's unwinding) finishes the file too.
 pub struct LoggerHandle {
     control: Option<mpsc::Sender<Control>>,
-    thread: Option<JoinHandle<Result<LoggerReport, String>>>,
+    thread: Option<JoinHandle<LoggerReport>>,
+    failed: Arc<AtomicBool>,
 }
 
 impl LoggerHandle {
-    /// Sends the summary, waits for the file to be finished.
+    /// Raised once a write has failed: the loop's `logger_failure` input.
+    pub fn failed_flag(&self) -> Arc<AtomicBool> {
+        self.failed.clone()
+    }
+
+    /// Sends the summary, waits for the file to be finished. A write that
+    /// failed is in the report's `error`, not an `Err`: the loop has reacted
+    /// to it and the run's outcome is still to be told.
     pub fn finish(mut self, summary: Option<Value>) -> Result<LoggerReport, String> {
         if let (Some(tx), Some(s)) = (self.control.take(), summary) {
             let _ = tx.send(Control::Summary(s));
         }
         self.control = None;
         match self.thread.take().map(|t| t.join()) {
-            Some(Ok(r)) => r,
+            Some(Ok(r)) => Ok(r),
             Some(Err(_)) => Err("the logger thread panicked".into()),
             None => Err("the logger was already finished".into()),
         }
@@ -206,7 +260,7 @@ struct Channels {
 }
 
 struct Log {
-    writer: Writer<BufWriter<File>>,
+    writer: Writer<BufWriter<LogFile>>,
     ch: Channels,
     seq: BTreeMap<u16, u32>,
     last_log_time: u64,
@@ -228,6 +282,11 @@ impl Log {
             .chunk_size(Some(setup.chunk_size_bytes))
             .profile("ros2")
             .library(format!("maglevd {}", env!("CARGO_PKG_VERSION")));
+        let file = LogFile {
+            file,
+            cap: setup.max_file_bytes,
+            pos: 0,
+        };
         let mut writer = opts
             .create(BufWriter::with_capacity(1 << 20, file))
             .map_err(|e| format!("cannot start the MCAP file: {e}"))?;
@@ -341,7 +400,7 @@ impl Log {
                 },
                 data,
             )
-            .map_err(|e| format!("cannot write to the log: {e}"))
+            .map_err(|e| format!("cannot write to the log: {}", with_causes(&e)))
     }
 
     fn tick_time(&self, tick: u64) -> u64 {
@@ -434,6 +493,18 @@ pub fn event_json(e: &Event, period_ns: u64) -> Value {
     }
 }
 
+/// An error with its causes (the MCAP writer's I/O error names only itself).
+fn with_causes(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        cause = c.source();
+    }
+    s
+}
+
 fn finite(v: f64) -> Value {
     if v.is_finite() {
         v.into()
@@ -451,6 +522,26 @@ pub fn spawn(
     spawn_tapped(setup, samples, events, None)
 }
 
+/// The first failed write: kept, and flagged to the loop. Once failed,
+/// the logger writes nothing more (the file is broken at that point).
+struct Health {
+    failed: Arc<AtomicBool>,
+    error: Option<(String, u64)>,
+}
+
+impl Health {
+    fn ok(&self) -> bool {
+        self.error.is_none()
+    }
+
+    fn check(&mut self, r: Result<(), String>, tick: u64) {
+        if let (Err(e), None) = (r, &self.error) {
+            self.failed.store(true, Ordering::Relaxed);
+            self.error = Some((e, tick));
+        }
+    }
+}
+
 /// [`spawn`], forwarding each sample and event it has logged into `tap`.
 pub fn spawn_tapped(
     setup: LoggerSetup,
@@ -461,23 +552,31 @@ pub fn spawn_tapped(
     let mut log = Log::open(&setup)?;
     let (tx, rx) = mpsc::channel::<Control>();
     let flush_interval = setup.flush_interval;
+    let failed = Arc::new(AtomicBool::new(false));
+    let mut health = Health {
+        failed: failed.clone(),
+        error: None,
+    };
     let thread = std::thread::Builder::new()
         .name("maglevd-logger".into())
-        .spawn(move || -> Result<LoggerReport, String> {
+        .spawn(move || -> LoggerReport {
             let wall = Instant::now();
             let cpu0 = thread_cpu_s();
             let mut last_flush = Instant::now();
             let mut expected_tick = 0u64;
-            let mut result = Ok(());
             loop {
                 let mut busy = false;
                 while let Ok(s) = samples.pop() {
                     busy = true;
-                    if s.tick > expected_tick {
-                        result = result.and(log.dropout(expected_tick, s.tick - expected_tick));
+                    if health.ok() {
+                        if s.tick > expected_tick {
+                            let r = log.dropout(expected_tick, s.tick - expected_tick);
+                            health.check(r, s.tick);
+                        }
+                        let r = log.sample(&s);
+                        health.check(r, s.tick);
                     }
                     expected_tick = s.tick + 1;
-                    result = result.and(log.sample(&s));
                     if let Some(t) = &mut tap {
                         t.sample(&s);
                     }
@@ -486,7 +585,10 @@ pub fn spawn_tapped(
                             break;
                         }
                         let e = events.pop().expect("peeked");
-                        result = result.and(log.event(&e));
+                        if health.ok() {
+                            let r = log.event(&e);
+                            health.check(r, e.tick);
+                        }
                         if let Some(t) = &mut tap {
                             t.event(&e);
                         }
@@ -496,14 +598,20 @@ pub fn spawn_tapped(
                     }
                 }
                 if last_flush.elapsed() >= flush_interval {
-                    result = result.and(log.writer.flush().map_err(|e| e.to_string()));
+                    if health.ok() {
+                        let r = log.writer.flush().map_err(|e| with_causes(&e));
+                        health.check(r, expected_tick.saturating_sub(1));
+                    }
                     log.report.flushes += 1;
                     last_flush = Instant::now();
                 }
                 if !busy {
                     if samples.is_abandoned() && samples.is_empty() {
                         while let Ok(e) = events.pop() {
-                            result = result.and(log.event(&e));
+                            if health.ok() {
+                                let r = log.event(&e);
+                                health.check(r, e.tick);
+                            }
                             if let Some(t) = &mut tap {
                                 t.event(&e);
                             }
@@ -518,25 +626,35 @@ pub fn spawn_tapped(
             // The loop has ended: wait for the summary (or for the main
             // thread to give up), then finish the file.
             if let Ok(Control::Summary(v)) = rx.recv() {
-                let data = serde_json::to_vec(&v).expect("json");
-                let t = log.last_log_time + 1;
-                result = result.and(log.write(log.ch.summary, t, &data));
+                if health.ok() {
+                    let data = serde_json::to_vec(&v).expect("json");
+                    let t = log.last_log_time + 1;
+                    let r = log.write(log.ch.summary, t, &data);
+                    health.check(r, expected_tick.saturating_sub(1));
+                }
             }
-            let finish = log.writer.finish().map_err(|e| e.to_string());
-            result = result.and(finish.map(|_| ()));
+            if health.ok() {
+                let r = log.writer.finish().map(|_| ()).map_err(|e| with_causes(&e));
+                health.check(r, expected_tick.saturating_sub(1));
+            }
             let mut report = log.report;
             report.cpu_s = thread_cpu_s() - cpu0;
             report.wall_s = wall.elapsed().as_secs_f64();
+            if let Some((e, tick)) = health.error {
+                report.error = Some(e);
+                report.failed_at_tick = Some(tick);
+            }
             drop(log.writer);
             report.bytes = std::fs::metadata(&report.path)
                 .map(|m| m.len())
                 .unwrap_or(0);
-            result.map(|()| report)
+            report
         })
         .map_err(|e| format!("cannot start the logger thread: {e}"))?;
     Ok(LoggerHandle {
         control: Some(tx),
         thread: Some(thread),
+        failed,
     })
 }
 

@@ -48,6 +48,12 @@ enum Cmd {
         /// Give the simulated sensors curves of their own (gain, offset, bow), drawn from this seed.
         #[arg(long)]
         sim_sensor_errors: Option<u64>,
+        /// A fault schedule for the simulated bench (e.g. calibration/faults/gap-sensor-open.toml).
+        #[arg(long)]
+        faults: Option<PathBuf>,
+        /// The socket of `maglev-sim serve` (with `--backend sim-remote --paced`).
+        #[arg(long)]
+        sim_socket: Option<PathBuf>,
     },
     /// Validates every file a run of PROCEDURE would use, without running.
     Check {
@@ -69,6 +75,33 @@ enum Cmd {
         /// Ticks of I/O to time.
         #[arg(long, default_value_t = 10_000)]
         ticks: usize,
+    },
+    /// Runs an in-situ calibration procedure with the bogie at rest on its
+    /// skids (zero-offsets, resting-gap, amplifier, flux-cross-check, or all
+    /// in that order); prints a JSON report and writes the new calibration
+    /// to a new file. Exits 0 when every check passed, 1 when one refused, 2
+    /// when it could not run (a file refused, an e-stop, the backend).
+    Calibrate {
+        #[arg(value_enum)]
+        procedure: maglevd::insitu::InsituProcedure,
+        #[arg(long, value_enum, default_value = "sim")]
+        backend: Backend,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The present calibration: the base of the new one (default: the
+        /// config's sensor_calibration, else the nominal curves).
+        #[arg(long)]
+        sensor_calibration: Option<PathBuf>,
+        /// The new calibration file; refused if it exists (default: a new
+        /// timestamped file next to the base).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Give the simulated sensors curves of their own, drawn from this seed.
+        #[arg(long)]
+        sim_sensor_errors: Option<u64>,
+        /// The simulated sensors' noise seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
     },
     /// Lists the procedures, one line each.
     Procedures {
@@ -140,6 +173,8 @@ fn main() -> ExitCode {
             abort_after,
             sensor_calibration,
             sim_sensor_errors,
+            faults,
+            sim_socket,
         } => {
             let stop = Arc::new(AtomicBool::new(false));
             for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -156,19 +191,14 @@ fn main() -> ExitCode {
             opts.abort_after_s = abort_after;
             opts.sensor_calibration = sensor_calibration;
             opts.sim_sensor_errors = sim_sensor_errors.map(maglev_sim::SensorErrors::typical);
+            opts.faults_file = faults;
+            opts.sim_socket = sim_socket;
             match maglevd::run(&opts, Some(stop)) {
                 Ok(report) => {
                     print!("{}", report.summary_text());
-                    if report.succeeded {
-                        ExitCode::SUCCESS
-                    } else {
-                        ExitCode::from(1)
-                    }
+                    outcome(report.succeeded)
                 }
-                Err(e) => {
-                    eprintln!("maglevd: {e}");
-                    ExitCode::from(2)
-                }
+                Err(e) => refused(e),
             }
         }
         Cmd::Check {
@@ -186,26 +216,16 @@ fn main() -> ExitCode {
                     print!("{text}");
                     ExitCode::SUCCESS
                 }
-                Err(e) => {
-                    eprintln!("maglevd: {e}");
-                    ExitCode::from(2)
-                }
+                Err(e) => refused(e),
             }
         }
         Cmd::HwCheck { config, ticks } => {
             match maglevd::run::hw_check_report(config.as_deref(), ticks) {
                 Ok((text, passed)) => {
                     print!("{text}");
-                    if passed {
-                        ExitCode::SUCCESS
-                    } else {
-                        ExitCode::from(1)
-                    }
+                    outcome(passed)
                 }
-                Err(e) => {
-                    eprintln!("maglevd: {e}");
-                    ExitCode::from(2)
-                }
+                Err(e) => refused(e),
             }
         }
         Cmd::Serve {
@@ -262,11 +282,7 @@ fn main() -> ExitCode {
                                 .and_then(|v| v.get("ok").and_then(|b| b.as_bool()))
                                 == Some(true)
                         });
-                    if all_ok {
-                        ExitCode::SUCCESS
-                    } else {
-                        ExitCode::from(1)
-                    }
+                    outcome(all_ok)
                 }
                 Err(e) => {
                     eprintln!("maglevd ctl: {e}");
@@ -274,15 +290,66 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Cmd::Calibrate {
+            procedure,
+            backend,
+            config,
+            sensor_calibration,
+            out,
+            sim_sensor_errors,
+            seed,
+        } => {
+            let mut opts = maglevd::insitu::CalibrateOptions::new(procedure);
+            opts.backend = backend;
+            opts.config = config;
+            opts.sensor_calibration = sensor_calibration;
+            opts.out = out;
+            opts.seed = seed;
+            opts.sim_sensor_errors = sim_sensor_errors.map(maglev_sim::SensorErrors::typical);
+            match maglevd::insitu::calibrate(&opts) {
+                Ok(run) => {
+                    println!(
+                        "{}",
+                        serde_json::to_string_pretty(&run.to_json()).unwrap_or_default()
+                    );
+                    for line in run.failures() {
+                        eprintln!("maglevd calibrate: refused: {line}");
+                    }
+                    match &run.written {
+                        Some(path) => eprintln!("maglevd calibrate: wrote {}", path.display()),
+                        None if run.passed => {
+                            eprintln!(
+                                "maglevd calibrate: passed; no record changed, no file written"
+                            )
+                        }
+                        None => eprintln!("maglevd calibrate: no file written"),
+                    }
+                    outcome(run.passed)
+                }
+                Err(e) => refused(e),
+            }
+        }
         Cmd::Procedures { config } => match maglevd::procedures(config.as_deref()) {
             Ok(text) => {
                 print!("{text}");
                 ExitCode::SUCCESS
             }
-            Err(e) => {
-                eprintln!("maglevd: {e}");
-                ExitCode::from(2)
-            }
+            Err(e) => refused(e),
         },
     }
+}
+
+/// 0 when what ran succeeded, 1 when it ran and failed.
+fn outcome(succeeded: bool) -> ExitCode {
+    if succeeded {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    }
+}
+
+/// 2: it could not start (the error names the file, field and value).
+fn refused(e: impl std::fmt::Display) -> ExitCode {
+    eprintln!("maglevd: {e}");
+    ExitCode::from(2)
 }

@@ -10,7 +10,10 @@
 //! it sleeps to absolute deadlines (`clock_nanosleep`, CLOCK_MONOTONIC,
 //! TIMER_ABSTIME); a full ring then drops and counts, never waits.
 
-use maglev_calibration::BogieParams;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use maglev_calibration::{BogieParams, MagnetModel};
 use maglev_controllers::{Controller, Geometry, Measurements, Mode, Setpoints};
 use maglev_drivers::{Daq, InputScan, OutputFrame, SensorModels, SignalIndex};
 use rtrb::{Consumer, Producer};
@@ -52,8 +55,19 @@ pub struct InterlockLimits {
     pub max_safe_m: f64,
     pub lateral_max_m: f64,
     pub peak_current_a: f64,
+    /// The RMS current the I^2 t model may settle at (`coil_thermal`).
     pub continuous_current_a: f64,
     pub thermal_time_constant_s: f64,
+    /// `flux_over_limit`: the largest |B| a Hall sensor may read (T).
+    pub flux_max_t: f64,
+    /// `gap_flux_disagree`: the largest |gap reading - gap from B and I| (m),
+    /// judged only at a monitored current of at least `gap_flux_min_current_a`.
+    pub gap_flux_disagree_m: f64,
+    pub gap_flux_min_current_a: f64,
+    /// The magnets' laws, for the gap implied by B and I (Eq. 2.55).
+    pub magnet: MagnetModel,
+    /// `wakeup_latency`: the latest a tick may wake after its deadline (ns).
+    pub wakeup_latency_ns: u64,
     pub disagree_a: f64,
     /// The largest current the amplifier can be commanded (the DAQ's +-10 V).
     pub command_full_scale_a: f64,
@@ -82,11 +96,19 @@ impl InterlockLimits {
             reactions,
             debounce_ticks,
             min_safe_m: or(c.gap_below_min_safe.limit, params.gap.min_safe_m),
-            max_safe_m: params.gap.max_safe_m,
+            max_safe_m: or(c.gap_above_max_safe.limit, params.gap.max_safe_m),
             lateral_max_m: or(c.lateral_limit.limit, 0.005),
             peak_current_a: or(c.coil_over_current.limit, params.magnet.max_peak_current_a),
-            continuous_current_a: params.magnet.max_continuous_current_a,
+            continuous_current_a: or(c.coil_thermal.limit, params.magnet.max_continuous_current_a),
             thermal_time_constant_s: c.coil_thermal_time_constant_s,
+            flux_max_t: or(
+                c.flux_over_limit.limit,
+                params.magnet.saturation_flux_density_t,
+            ),
+            gap_flux_disagree_m: or(c.gap_flux_disagree.limit, 0.002),
+            gap_flux_min_current_a: c.gap_flux_min_current_a,
+            magnet: MagnetModel::new(&params.magnet),
+            wakeup_latency_ns: (or(c.wakeup_latency.limit, 0.002) * 1e9).round() as u64,
             disagree_a: or(c.current_disagree.limit, 4.0),
             command_full_scale_a: params.amplifier.command_full_scale_a,
             stuck_ticks: (or(c.sensor_stuck.limit, 0.05) / dt_s).round().max(2.0) as u32,
@@ -195,21 +217,9 @@ pub fn apply_realtime(rt: &RealtimeConfig) -> Vec<String> {
         }
     }
     if let Some(cpu) = rt.cpu {
-        // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET bounds-checks nothing,
-        // so the index is checked against CPU_SETSIZE first.
-        let rc = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            if cpu < libc::CPU_SETSIZE as usize {
-                libc::CPU_SET(cpu, &mut set);
-                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
-            } else {
-                -1
-            }
-        };
-        if rc != 0 {
+        if let Err(e) = crate::affinity::pin_current_thread(cpu) {
             warnings.push(format!(
-                "pinning the loop to CPU {cpu} refused ({}): it may migrate between CPUs",
-                std::io::Error::last_os_error()
+                "pinning the loop to CPU {cpu} refused ({e}): it may migrate between CPUs"
             ));
         }
     }
@@ -400,11 +410,15 @@ pub struct LoopSetup {
     pub realtime: RealtimeConfig,
 }
 
-/// The rings of the loop.
+/// The rings of the loop, and the logger's health flag.
 pub struct LoopIo {
     pub samples: Producer<Sample>,
     pub events: Producer<Event>,
     pub commands: Consumer<Command>,
+    /// Raised by the logger thread when it cannot write the log
+    /// ([`crate::logger::LoggerHandle::failed_flag`]); the loop reads it once
+    /// a tick (an atomic load: no lock, no wait) as `logger_failure`.
+    pub logger_failed: Arc<AtomicBool>,
 }
 
 /// How the run ended.
@@ -977,7 +991,34 @@ struct EventSink {
 }
 
 impl EventSink {
+    fn new(ring: Producer<Event>, lockstep: bool) -> Self {
+        Self {
+            ring,
+            lockstep,
+            dropped: 0,
+            waits: 0,
+        }
+    }
+
+    /// Paced, the last quarter of the ring is kept for what the operator
+    /// must see (trips, reactions, stages, the end): a flood of warnings
+    /// (overruns on a loaded host) is dropped and counted first.
+    fn reserve_slots(&self) -> usize {
+        self.ring.buffer().capacity() / 4
+    }
+
     fn push(&mut self, tick: u64, kind: EventKind) {
+        let warning = matches!(
+            kind,
+            EventKind::Fault {
+                reaction: Reaction::Warn,
+                ..
+            }
+        );
+        if warning && !self.lockstep && self.ring.slots() <= self.reserve_slots() {
+            self.dropped += 1;
+            return;
+        }
         let mut ev = Event { tick, kind };
         loop {
             match self.ring.push(ev) {
@@ -1056,14 +1097,10 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         samples: mut sample_ring,
         events,
         mut commands,
+        logger_failed,
     } = io;
     let lockstep = setup.timing == Timing::Lockstep;
-    let mut events = EventSink {
-        ring: events,
-        lockstep,
-        dropped: 0,
-        waits: 0,
-    };
+    let mut events = EventSink::new(events, lockstep);
     let plan = setup.plan;
     let index = setup.index;
     let models = setup.models;
@@ -1092,6 +1129,10 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
     let mut written_enable = false;
     let mut expected_fast_a = [0.0f64; MAGNETS];
     let mut expected_slow_a = [0.0f64; MAGNETS];
+    // Magnets de-energized for the landing because their gap reading is
+    // not to be trusted (`Fault::distrusts_gap_sensor`), and the others.
+    let mut dropped = [false; MAGNETS];
+    let mut flying = active;
     let mut scan = InputScan::default();
     let mut m = Measurements::at([0.0; MAGNETS], [0.0; MAGNETS]);
     let mut out = OutputFrame::default();
@@ -1172,13 +1213,34 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
             if !active[i] {
                 continue;
             }
+            let c = m.current_a[i];
             if !m.magnet_valid[i] {
                 let v = scan.ai_v[index.gap[i]];
                 raise(&mut faults, Fault::SensorInvalid, i + 1, v);
-            } else if m.gap_m[i] < limits.min_safe_m {
-                raise(&mut faults, Fault::GapBelowMinSafe, i + 1, m.gap_m[i]);
-            } else if m.gap_m[i] > limits.max_safe_m {
-                raise(&mut faults, Fault::GapAboveMaxSafe, i + 1, m.gap_m[i]);
+            } else {
+                if m.gap_m[i] < limits.min_safe_m {
+                    raise(&mut faults, Fault::GapBelowMinSafe, i + 1, m.gap_m[i]);
+                } else if m.gap_m[i] > limits.max_safe_m {
+                    raise(&mut faults, Fault::GapAboveMaxSafe, i + 1, m.gap_m[i]);
+                }
+                let b = m.flux_density_t[i];
+                if b.abs() > limits.flux_max_t {
+                    raise(&mut faults, Fault::FluxOverLimit, i + 1, b);
+                }
+                // The gap the flux density implies at this current (Eq. 2.55
+                // inverted) against the eddy-current sensor's. No positive
+                // gap explains a B at or below the fringing term: the
+                // estimate is then taken as infinitely far.
+                if c.abs() >= limits.gap_flux_min_current_a {
+                    let from_flux = limits
+                        .magnet
+                        .gap_from_flux_m(b.abs(), c.abs())
+                        .unwrap_or(f64::INFINITY);
+                    let d = m.gap_m[i] - from_flux;
+                    if d.abs() > limits.gap_flux_disagree_m {
+                        raise(&mut faults, Fault::GapFluxDisagree, i + 1, d);
+                    }
+                }
             }
             // Stuck: the raw gap reading has not moved by one ADC step for too long.
             let gv = scan.ai_v[index.gap[i]];
@@ -1196,7 +1258,6 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
                     stuck_count[i] as f64 * dt,
                 );
             }
-            let c = m.current_a[i];
             if c.abs() > limits.peak_current_a {
                 raise(&mut faults, Fault::CoilOverCurrent, i + 1, c);
             }
@@ -1256,6 +1317,19 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         if overrun_last {
             faults |= Fault::Overrun.bit();
         }
+        // The first tick's deadline is the loop's own start: waking late for
+        // it is the thread's start-up, with nothing commanded yet.
+        if tick > 0 && wake_latency_ns > limits.wakeup_latency_ns {
+            raise(
+                &mut faults,
+                Fault::WakeupLatency,
+                0,
+                wake_latency_ns as f64 * 1e-9,
+            );
+        }
+        if logger_failed.load(Ordering::Relaxed) {
+            faults |= Fault::LoggerFailure.bit();
+        }
         if consecutive_overruns > setup.max_consecutive_overruns {
             faults |= Fault::OverrunsRepeated.bit();
         }
@@ -1267,6 +1341,17 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         }
         let faults = debounce.apply(faults);
         let upd = interlocks.update_detailed(tick, faults, &detail);
+        for f in Fault::ALL {
+            let (magnet, _) = detail[f as usize];
+            if faults & f.bit() != 0
+                && f.distrusts_gap_sensor()
+                && interlocks.reaction_of(f) >= Reaction::Land
+                && magnet > 0
+            {
+                dropped[magnet as usize - 1] = true;
+                flying[magnet as usize - 1] = false;
+            }
+        }
         if ack_request {
             // The reset edge: accepted only with every condition clear.
             ack_request = false;
@@ -1311,7 +1396,7 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
                 estop,
                 amp_fault,
                 reset_ok: interlocks.reset_ok,
-                active: &active,
+                active: &flying,
             },
             &mut events,
         );
@@ -1322,8 +1407,8 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         let mut cmd = [0.0; MAGNETS];
         if so.controller_on {
             cmd = setup.controller.step(&m, &seq.sp).current_command_a;
-            for c in &mut cmd {
-                *c *= so.current_scale;
+            for (c, off) in cmd.iter_mut().zip(dropped) {
+                *c = if off { 0.0 } else { *c * so.current_scale };
             }
         }
         let mut enable = so.enable;
@@ -1534,13 +1619,25 @@ pub fn plant_disturbances(
 /// Runs the loop with no logger: a thread drains and discards the samples
 /// and events (benchmarks, and tests that look at the plant instead).
 pub fn run_loop_unlogged<D: Daq>(daq: &mut D, setup: LoopSetup) -> LoopReport {
+    run_loop_observed(daq, setup, |_, _| {})
+}
+
+/// Runs the loop with no logger; a thread hands each sample to `observe`
+/// (in order) with the loop's command ring, then drops it, and discards the
+/// events: tests that command the loop from what it does.
+pub fn run_loop_observed<D: Daq>(
+    daq: &mut D,
+    setup: LoopSetup,
+    mut observe: impl FnMut(&Sample, &mut rtrb::Producer<Command>) + Send + 'static,
+) -> LoopReport {
     let (stx, mut srx) = rtrb::RingBuffer::new(16_384);
     let (etx, mut erx) = rtrb::RingBuffer::new(1024);
-    let (_ctx, crx) = rtrb::RingBuffer::new(16);
+    let (mut ctx, crx) = rtrb::RingBuffer::new(16);
     let drain = std::thread::spawn(move || loop {
         let mut any = false;
-        while srx.pop().is_ok() {
+        while let Ok(s) = srx.pop() {
             any = true;
+            observe(&s, &mut ctx);
         }
         while erx.pop().is_ok() {}
         if !any {
@@ -1557,9 +1654,54 @@ pub fn run_loop_unlogged<D: Daq>(daq: &mut D, setup: LoopSetup) -> LoopReport {
             samples: stx,
             events: etx,
             commands: crx,
+            logger_failed: Arc::new(AtomicBool::new(false)),
         },
     );
     // The drain thread only pops; it ends when the loop drops its producer.
     let _ = drain.join();
     report
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn warning() -> EventKind {
+        EventKind::Fault {
+            fault: Fault::Overrun,
+            reaction: Reaction::Warn,
+            magnet: 0,
+            value: 0.0,
+        }
+    }
+
+    #[test]
+    fn paced_a_flood_of_warnings_leaves_room_for_the_trip_and_the_end() {
+        let (tx, mut rx) = rtrb::RingBuffer::new(16);
+        let mut sink = EventSink::new(tx, false);
+        for tick in 0..100 {
+            sink.push(tick, warning());
+        }
+        assert_eq!(rx.slots(), 12, "warnings stop at the reserve (a quarter)");
+        sink.push(
+            100,
+            EventKind::Fault {
+                fault: Fault::SoftwareEStop,
+                reaction: Reaction::SafeOff,
+                magnet: 0,
+                value: 0.0,
+            },
+        );
+        sink.push(101, EventKind::Finished { succeeded: false });
+        assert_eq!(sink.dropped, 88);
+        let last: Vec<Event> = std::iter::from_fn(|| rx.pop().ok()).collect();
+        assert!(matches!(
+            last[12].kind,
+            EventKind::Fault {
+                fault: Fault::SoftwareEStop,
+                ..
+            }
+        ));
+        assert!(matches!(last[13].kind, EventKind::Finished { .. }));
+    }
 }

@@ -16,6 +16,7 @@ use maglev_drivers::channel_map::MapMode;
 use maglev_drivers::comedi::{hw_check, ComediDaq, HwCheckOptions, OpenOptions};
 use maglev_drivers::{ChannelMap, CurrentCommand, Daq, SensorModels};
 use maglev_sim::plant::ContactLog;
+use maglev_sim::remote::{Hello, RemoteDaq, RemoteOptions};
 use maglev_sim::{
     BenchInputs, BogieModel, Drive, FaultSchedule, InitialState, Pacing, Plant, PlantConfig,
     SafetyLog, SensorChain, SensorErrors, SensorSet, SimDaq, StaggerLayout,
@@ -38,6 +39,9 @@ pub enum Backend {
     Sim,
     /// The lab's comedi boards.
     Comedi,
+    /// The simulated bogie out of process (`maglev-sim serve`), reached
+    /// through its virtual DAQ socket (`--sim-socket`); runs paced only.
+    SimRemote,
 }
 
 /// Why a run could not start or did not finish its bookkeeping.
@@ -71,6 +75,9 @@ pub struct RunOptions {
     pub bench: BenchInputs,
     /// Faults the simulated bench injects, at plant times (sim backend only).
     pub faults: FaultSchedule,
+    /// A fault schedule file (`maglevd run --faults`, `calibration/faults/`):
+    /// its faults join `faults`, and the file is recorded in the log.
+    pub faults_file: Option<PathBuf>,
     /// Press the software e-stop this many seconds after the loop starts.
     pub software_estop_after_s: Option<f64>,
     /// A sensor calibration file: its records replace the nominal volts -> SI
@@ -78,6 +85,8 @@ pub struct RunOptions {
     pub sensor_calibration: Option<PathBuf>,
     /// Give the simulated sensors curves of their own, off their nominal ones.
     pub sim_sensor_errors: Option<SensorErrors>,
+    /// The socket of `maglev-sim serve` (`--backend sim-remote`).
+    pub sim_socket: Option<PathBuf>,
 }
 
 impl RunOptions {
@@ -92,9 +101,11 @@ impl RunOptions {
             abort_after_s: None,
             bench: BenchInputs::default(),
             faults: FaultSchedule::default(),
+            faults_file: None,
             software_estop_after_s: None,
             sensor_calibration: None,
             sim_sensor_errors: None,
+            sim_socket: None,
         }
     }
 }
@@ -109,6 +120,34 @@ pub struct Prepared {
     pub files: Vec<RecordedFile>,
     /// The volts -> SI models: nominal, or from the sensor calibration file.
     pub sensor_models: SensorModels,
+    /// Every fault the simulated bench injects: `RunOptions::faults` and the file's.
+    pub faults: FaultSchedule,
+}
+
+impl Prepared {
+    /// Refuses a run on the nominal curves where the config's
+    /// `require_sensor_calibration` asks for a calibration on `backend`
+    /// (always on comedi), naming the config file and the field.
+    pub fn require_sensor_calibration(&self, backend: Backend) -> Result<(), DaemonError> {
+        let req = &self.config.require_sensor_calibration;
+        let (field, required) = match backend {
+            Backend::Sim | Backend::SimRemote => ("require_sensor_calibration.sim", req.sim),
+            Backend::Comedi => ("require_sensor_calibration.comedi", req.comedi),
+        };
+        let given = self.files.iter().any(|f| f.role == "sensor_calibration");
+        if required && !given {
+            return Err(FileError::new(
+                &self.config_file.path,
+                field,
+                required,
+                "no sensor calibration was given, and this backend does not run on the nominal curves: \
+                 pass --sensor-calibration FILE or set `sensor_calibration` in this file \
+                 (`maglev-cal fit` and `maglevd calibrate` make one)",
+            )
+            .into());
+        }
+        Ok(())
+    }
 }
 
 fn record(role: &str, path: &Path) -> Result<RecordedFile, FileError> {
@@ -124,7 +163,7 @@ fn record(role: &str, path: &Path) -> Result<RecordedFile, FileError> {
 
 /// The daemon's config file (the one named, or the default, or built-in
 /// defaults) with its recording for the log.
-fn load_config(path: Option<&Path>) -> Result<(Config, RecordedFile), DaemonError> {
+pub(crate) fn load_config(path: Option<&Path>) -> Result<(Config, RecordedFile), DaemonError> {
     Ok(match path {
         Some(path) => {
             let (c, _) = Config::load(path)?;
@@ -150,11 +189,12 @@ fn load_config(path: Option<&Path>) -> Result<(Config, RecordedFile), DaemonErro
     })
 }
 
-/// Loads and validates the config, parameter, channel map, procedure and
-/// gain files. For the comedi backend the channel map must carry the
-/// bogie's safety lines (e-stop, amplifier fault, enable, heartbeat).
-pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
-    let (config, config_file) = load_config(opts.config.as_deref())?;
+/// The config's parameter file, loaded and validated with the config's
+/// loop rate as the sensors' sample rate.
+pub(crate) fn load_params(
+    config: &Config,
+    config_file: &RecordedFile,
+) -> Result<BogieParams, DaemonError> {
     let loaded = BogieParams::load(&config.params)?;
     let mut params = loaded.value;
     if params.sensors.sample_rate_hz != config.rt_loop.rate_hz {
@@ -167,8 +207,32 @@ pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
             e
         })?;
     }
+    config.check_against_params(&config_file.path, &params)?;
+    Ok(params)
+}
+
+/// A sensor calibration file, validated, its serial numbers checked
+/// against the channel map's, recorded for the log, and its volts -> SI models.
+pub(crate) fn load_sensor_calibration(
+    path: &Path,
+    map: &ChannelMap,
+    params: &BogieParams,
+) -> Result<(SensorCalibration, RecordedFile, SensorModels), DaemonError> {
+    let cal = SensorCalibration::load(path)?.value;
+    cal.check_serials(path, map.serials())?;
+    let models = SensorModels::with_calibration(params, &cal, path)?;
+    Ok((cal, record("sensor_calibration", path)?, models))
+}
+
+/// Loads and validates the config, parameter, channel map, procedure and
+/// gain files. For the comedi backend the channel map must carry the
+/// bogie's safety lines (e-stop, amplifier fault, enable, heartbeat).
+pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
+    let (config, config_file) = load_config(opts.config.as_deref())?;
+    let params = load_params(&config, &config_file)?;
     let map = ChannelMap::load(&config.channel_map)?;
-    if opts.backend == Backend::Comedi {
+    // The out-of-process bench's amplifiers need the heartbeat and enable too.
+    if matches!(opts.backend, Backend::Comedi | Backend::SimRemote) {
         map.value
             .require_safety_lines()
             .map_err(|e| DaemonError::Backend(format!("{}: {e}", config.channel_map.display())))?;
@@ -193,22 +257,29 @@ pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
         record("procedure", &procedure.file.path)?,
         record("gains", &procedure.gains.path)?,
     ];
-    let sensor_models = match &opts.sensor_calibration {
+    let calibration = opts
+        .sensor_calibration
+        .as_ref()
+        .or(config.sensor_calibration.as_ref());
+    let sensor_models = match calibration {
         None => SensorModels::nominal(&params),
         Some(path) => {
-            let cal = SensorCalibration::load(path)?.value;
-            let serials = map
-                .value
-                .file
-                .analog_inputs
-                .iter()
-                .chain(&map.value.file.analog_outputs)
-                .map(|e| (e.signal.as_str(), e.serial.as_deref()));
-            cal.check_serials(path, serials)?;
-            files.push(record("sensor_calibration", path)?);
-            SensorModels::with_calibration(&params, &cal, path)?
+            let (_, file, models) = load_sensor_calibration(path, &map.value, &params)?;
+            files.push(file);
+            models
         }
     };
+    let mut faults = opts.faults.faults.clone();
+    if let Some(path) = &opts.faults_file {
+        if opts.backend != Backend::Sim {
+            return Err(DaemonError::Backend(format!(
+                "{}: faults are injected into the simulated bench only (--backend sim)",
+                path.display()
+            )));
+        }
+        faults.extend(FaultSchedule::load(path)?.faults);
+        files.push(record("faults", path)?);
+    }
     Ok(Prepared {
         config,
         config_file,
@@ -217,6 +288,7 @@ pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
         procedure,
         files,
         sensor_models,
+        faults: FaultSchedule::new(faults),
     })
 }
 
@@ -365,6 +437,13 @@ impl RunReport {
                 );
             }
         }
+        if let Some(e) = &self.logger.error {
+            let _ = writeln!(
+                s,
+                "  LOG FAILED at tick {}: {e} (the log is incomplete from there on)",
+                self.logger.failed_at_tick.unwrap_or(0)
+            );
+        }
         let _ = writeln!(
             s,
             "  log: {} ({:.1} MB, {} samples, {} events)",
@@ -398,6 +477,7 @@ impl RunReport {
             "overruns": l.overruns,
             "dropped_samples": l.dropped_samples,
             "dropped_events": l.dropped_events,
+            "realtime_warnings": l.realtime_warnings,
             "log": self.log_path.display().to_string(),
         })
     }
@@ -506,22 +586,20 @@ pub fn build(opts: &RunOptions, p: &Prepared) -> Result<(SimDaq, LoopSetup), Dae
 
 /// The lab's boards: checked first (boards, ranges, the tick's I/O round trip
 /// against the control period, as `maglevd hw-check` does), then opened.
-fn comedi_daq(p: &Prepared) -> Result<ComediDaq, DaemonError> {
-    let period_s = 1.0 / p.config.rt_loop.rate_hz;
+pub(crate) fn comedi_daq(map: &ChannelMap, rate_hz: f64) -> Result<ComediDaq, DaemonError> {
+    let period_s = 1.0 / rate_hz;
     let check = HwCheckOptions {
         mode: MapMode::Bogie,
         ticks: 1000,
         period_s,
         ..HwCheckOptions::default()
     };
-    let report =
-        hw_check(&p.channel_map, check).map_err(|e| DaemonError::Backend(e.to_string()))?;
+    let report = hw_check(map, check).map_err(|e| DaemonError::Backend(e.to_string()))?;
     report
         .preflight()
         .map_err(|e| DaemonError::Backend(format!("the boards' preflight refuses to arm: {e}")))?;
     tracing::info!("comedi preflight passed:\n{report}");
-    ComediDaq::open(&p.channel_map, OpenOptions::default())
-        .map_err(|e| DaemonError::Backend(e.to_string()))
+    ComediDaq::open(map, OpenOptions::default()).map_err(|e| DaemonError::Backend(e.to_string()))
 }
 
 /// `maglevd hw-check`: the boards, their subdevices and ranges, the mapped
@@ -545,7 +623,6 @@ pub fn hw_check_report(config: Option<&Path>, ticks: usize) -> Result<(String, b
 fn sim_daq(opts: &RunOptions, p: &Prepared) -> Result<SimDaq, DaemonError> {
     let params = &p.params;
     let gains = &p.procedure.gains.value;
-    let period_s = (1e9 / p.config.rt_loop.rate_hz).round() * 1e-9;
     let plan = Plan::new(&p.procedure.file.value, params);
     let hold_start_s = plan.planned_hold_start_s();
     let disturbances = rt::plant_disturbances(plan.file.hold.test_input.as_ref(), hold_start_s);
@@ -554,6 +631,33 @@ fn sim_daq(opts: &RunOptions, p: &Prepared) -> Result<SimDaq, DaemonError> {
     } else {
         StaggerLayout::Centred
     };
+    let mut daq = sim_bench(
+        opts,
+        &p.config,
+        params,
+        &p.channel_map,
+        stagger,
+        disturbances,
+    )?;
+    daq.set_fault_schedule(p.faults.clone());
+    // Paced, an injected loop stall takes wall-clock time too, so the loop wakes late.
+    daq.set_wall_clock_stalls(opts.paced);
+    Ok(daq)
+}
+
+/// The simulated bogie at rest on its skids, its coils behind the
+/// amplifiers, with the run options' sensors (nominal or with errors of
+/// their own, the noise seed) and bench inputs, and the config's heartbeat
+/// watchdog; no faults scheduled.
+pub(crate) fn sim_bench(
+    opts: &RunOptions,
+    config: &Config,
+    params: &BogieParams,
+    map: &ChannelMap,
+    stagger: StaggerLayout,
+    disturbances: maglev_sim::Disturbances,
+) -> Result<SimDaq, DaemonError> {
+    let period_s = (1e9 / config.rt_loop.rate_hz).round() * 1e-9;
     let model = BogieModel::new(params, stagger)
         .map_err(|e| DaemonError::Backend(format!("the simulated bogie cannot be built: {e}")))?;
     let plant = Plant::new(
@@ -576,13 +680,12 @@ fn sim_daq(opts: &RunOptions, p: &Prepared) -> Result<SimDaq, DaemonError> {
     let mut daq = SimDaq::new(
         plant,
         sensors,
-        &p.channel_map,
+        map,
         CurrentCommand::from_params(params),
         Pacing::Lockstep,
     );
     daq.set_bench_inputs(opts.bench);
-    daq.set_heartbeat_watchdog(Some(p.config.interlocks.heartbeat_watchdog_s));
-    daq.set_fault_schedule(opts.faults.clone());
+    daq.set_heartbeat_watchdog(Some(config.interlocks.heartbeat_watchdog_s));
     Ok(daq)
 }
 
@@ -663,6 +766,11 @@ pub fn execute_tapped(
     tap: Option<Tap>,
 ) -> Result<RunReport, DaemonError> {
     let setup = loop_setup(opts, &p)?;
+    // The comedi backend checks it after the boards' own preflight (below),
+    // whose refusal on a machine without boards names the fix first.
+    if opts.backend != Backend::Comedi {
+        p.require_sensor_calibration(opts.backend)?;
+    }
     match opts.backend {
         Backend::Sim => {
             let daq = sim_daq(opts, &p)?;
@@ -674,7 +782,8 @@ pub fn execute_tapped(
             })
         }
         Backend::Comedi => {
-            let daq = comedi_daq(&p)?;
+            let daq = comedi_daq(&p.channel_map, p.config.rt_loop.rate_hz)?;
+            p.require_sensor_calibration(opts.backend)?;
             execute_on(
                 opts,
                 p,
@@ -686,7 +795,61 @@ pub fn execute_tapped(
                 |_: &mut ComediDaq| None,
             )
         }
+        Backend::SimRemote => {
+            // The server holds the bench's view (its status lines): no probe here.
+            let daq = remote_daq(opts, &p)?;
+            execute_on(
+                opts,
+                p,
+                daq,
+                setup,
+                stop,
+                control,
+                tap,
+                |_: &mut RemoteDaq| None,
+            )
+        }
     }
+}
+
+/// The out-of-process simulated bench (`maglev-sim serve`) on `--sim-socket`.
+/// Its hello carries the control period, the gains' magnet layout and the
+/// channel map's SHA-256: the server refuses a bench that differs.
+fn remote_daq(opts: &RunOptions, p: &Prepared) -> Result<RemoteDaq, DaemonError> {
+    let socket = opts.sim_socket.as_deref().ok_or_else(|| {
+        DaemonError::Backend(
+            "--backend sim-remote needs --sim-socket PATH (the socket of `maglev-sim serve`)"
+                .into(),
+        )
+    })?;
+    if !opts.paced {
+        return Err(DaemonError::Backend(
+            "the out-of-process simulator runs in real time: --backend sim-remote needs --paced"
+                .into(),
+        ));
+    }
+    let channel_map_sha256 = p
+        .files
+        .iter()
+        .find(|f| f.role == "channel_map")
+        .map_or("", |f| f.sha256_hex.as_str());
+    let period_ns = (1e9 / p.config.rt_loop.rate_hz).round() as u64;
+    let hello = Hello::new(
+        period_ns,
+        p.procedure.gains.value.stagger,
+        channel_map_sha256,
+    );
+    let daq = RemoteDaq::connect(socket, hello, RemoteOptions::default())
+        .map_err(DaemonError::Backend)?;
+    let w = daq.welcome();
+    tracing::info!(
+        socket = %socket.display(),
+        plant_time_s = w.plant_time_s,
+        watchdog_trips = w.watchdog_trips,
+        watchdog_latched = w.watchdog_latched,
+        "connected to the simulated bench"
+    );
+    Ok(daq)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -738,6 +901,7 @@ fn execute_on<D: Daq + Send + 'static>(
         match opts.backend {
             Backend::Sim => "sim",
             Backend::Comedi => "comedi",
+            Backend::SimRemote => "sim-remote",
         }
         .into(),
     );
@@ -759,6 +923,13 @@ fn execute_on<D: Daq + Send + 'static>(
     let (sample_tx, sample_rx) = rtrb::RingBuffer::new(p.config.rt_loop.sample_ring);
     let (event_tx, event_rx) = rtrb::RingBuffer::new(p.config.rt_loop.event_ring);
     let (mut command_tx, command_rx) = rtrb::RingBuffer::new(p.config.rt_loop.command_ring);
+    // The loop's CPU is its own: this thread, the logger spawned next and
+    // everything they spawn stay off it (the loop pins itself onto it).
+    if let Some(cpu) = p.config.realtime.cpu {
+        if let Err(e) = crate::affinity::keep_current_thread_off(cpu) {
+            tracing::warn!("cannot keep the daemon's other threads off the loop's CPU {cpu}: {e}");
+        }
+    }
     let logger = logger::spawn_tapped(
         LoggerSetup {
             path: log_path.clone(),
@@ -769,6 +940,7 @@ fn execute_on<D: Daq + Send + 'static>(
             flush_interval: Duration::from_secs_f64(p.config.log.flush_interval_s),
             zstd_level: p.config.log.zstd_level,
             chunk_size_bytes: p.config.log.chunk_size_bytes,
+            max_file_bytes: p.config.log.max_file_bytes,
         },
         sample_rx,
         event_rx,
@@ -786,6 +958,7 @@ fn execute_on<D: Daq + Send + 'static>(
         samples: sample_tx,
         events: event_tx,
         commands: command_rx,
+        logger_failed: logger.failed_flag(),
     };
     let rt_thread = std::thread::Builder::new()
         .name("maglevd-rt".into())
@@ -855,6 +1028,7 @@ fn execute_on<D: Daq + Send + 'static>(
 /// `maglevd check`: the files a run would use, validated, with their checksums.
 pub fn check(opts: &RunOptions) -> Result<String, DaemonError> {
     let p = prepare(opts)?;
+    p.require_sensor_calibration(opts.backend)?;
     let mut s = String::new();
     let _ = writeln!(
         s,

@@ -101,3 +101,117 @@ fn an_aborted_run_exits_non_zero_and_prints_its_summary() {
     assert!(out.contains("aborted, landed"), "{out}");
     assert!(out.contains("log: "), "{out}");
 }
+
+/// A shipped fault schedule under `calibration/faults/`.
+fn shipped_faults(name: &str) -> String {
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../calibration/faults")
+        .join(name);
+    p.to_str().expect("utf-8").to_string()
+}
+
+#[test]
+fn run_with_a_shipped_fault_file_trips_its_interlock_and_lands() {
+    // gap-sensor-open.toml: gap sensor 3 opens 1.65 s into the hold.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let faults = shipped_faults("gap-sensor-open.toml");
+    let (code, out, err) = maglevd(&[
+        "run",
+        "six-decentralized",
+        "--log-dir",
+        dir.path().to_str().expect("utf-8"),
+        "--faults",
+        &faults,
+    ]);
+    // (The summary says "NOT landed": gap sensor 3 cannot tell where its
+    // magnet is; tests/interlocks.rs checks the bench's true gaps.)
+    assert_eq!(code, 1, "{err}");
+    assert!(out.contains("FAILED"), "{out}");
+    assert!(
+        out.contains("first fault: sensor_invalid (reaction land) at 4.0"),
+        "{out}"
+    );
+}
+
+#[test]
+fn a_bad_fault_file_is_refused_naming_file_field_and_value() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let f = dir.path().join("bad.toml");
+    std::fs::write(
+        &f,
+        "[[faults]]\nat_s = 1.0\nkind = \"coil_open\"\nmagnet = 7\n",
+    )
+    .expect("write");
+    let (code, _, err) = maglevd(&[
+        "run",
+        "six-decentralized",
+        "--log-dir",
+        dir.path().to_str().expect("utf-8"),
+        "--faults",
+        f.to_str().expect("utf-8"),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("bad.toml") && err.contains("faults[0].magnet") && err.contains('7'),
+        "{err}"
+    );
+}
+
+/// A config file in `dir`: the shipped one with `edit` applied to its text
+/// (its relative paths made absolute, so it works from there).
+fn config_with(dir: &std::path::Path, edit: impl FnOnce(String) -> String) -> String {
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("maglevd.toml");
+    let text = std::fs::read_to_string(&shipped).expect("the shipped config");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let text = text.replace("\"../", &format!("\"{}/", root.display()));
+    let path = dir.join("maglevd.toml");
+    std::fs::write(&path, edit(text)).expect("write");
+    path.display().to_string()
+}
+
+#[test]
+fn the_comedi_backend_refuses_to_run_without_a_sensor_calibration_and_names_the_field() {
+    let (code, _, err) = maglevd(&["check", "six-decentralized", "--backend", "comedi"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("require_sensor_calibration.comedi"), "{err}");
+    assert!(err.contains("--sensor-calibration"), "{err}");
+    // With one (written by the in-situ procedures), preflight accepts it.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cal = dir.path().join("zeroed.toml");
+    let cal = cal.to_str().expect("utf-8");
+    let (code, out, err) = maglevd(&["calibrate", "zero-offsets", "--out", cal]);
+    assert_eq!(code, 0, "{err}");
+    let report: serde_json::Value = serde_json::from_str(&out).expect("a JSON report");
+    assert_eq!(report["passed"], true, "{out}");
+    assert_eq!(report["written"], cal, "{out}");
+    let (code, out, err) = maglevd(&[
+        "check",
+        "six-decentralized",
+        "--backend",
+        "comedi",
+        "--sensor-calibration",
+        cal,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("sensor_calibration"), "{out}");
+    // The same file again is refused: a calibration is never written over.
+    let (code, _, err) = maglevd(&["calibrate", "zero-offsets", "--out", cal]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("already exists"), "{err}");
+}
+
+#[test]
+fn a_config_may_require_a_calibration_for_the_simulator_too_but_never_waive_it_for_comedi() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let strict = config_with(dir.path(), |t| t.replace("sim = false", "sim = true"));
+    let (code, _, err) = maglevd(&["check", "six-decentralized", "--config", &strict]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("require_sensor_calibration.sim"), "{err}");
+    let lax = config_with(dir.path(), |t| t.replace("comedi = true", "comedi = false"));
+    let (code, _, err) = maglevd(&["check", "six-decentralized", "--config", &lax]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("require_sensor_calibration.comedi") && err.contains("false"),
+        "{err}"
+    );
+}

@@ -153,7 +153,10 @@ fn plant_alone_s(p: &BogieParams, recorded: &Run) -> f64 {
     }
     let wall_s = start.elapsed().as_secs_f64();
     // The replay took the recorded path (so it did the same work).
-    assert_eq!(plant.truth(), recorded.truths.last().expect("a recorded run"));
+    assert_eq!(
+        plant.truth(),
+        recorded.truths.last().expect("a recorded run")
+    );
     wall_s
 }
 

@@ -58,7 +58,9 @@ pub enum InjectedFault {
     /// Every `read_scan` fails for `duration_s` (the plant runs on).
     DaqTimeout { duration_s: f64 },
     /// The daemon stalls: one `read_scan` returns only after the plant has
-    /// run `duration_s` under the last outputs, with no write in between.
+    /// run `duration_s` under the last outputs, with no write in between
+    /// (and, with `SimDaq::set_wall_clock_stalls`, after as much wall-clock
+    /// time, so that a paced loop wakes that late).
     LoopStall { duration_s: f64 },
     /// The hardware e-stop is pressed (and stays pressed).
     EstopPress,

@@ -303,10 +303,8 @@ mod tests {
     fn avx2_and_portable_scans_agree_bit_for_bit() {
         let p = BogieParams::odu_bogie().expect("parameter file");
         let set = SensorSet::with_errors(&p, &SensorErrors::typical(3));
-        let (mut dispatched, mut portable) = (
-            SensorChain::new(&p, set, 11),
-            SensorChain::new(&p, set, 11),
-        );
+        let (mut dispatched, mut portable) =
+            (SensorChain::new(&p, set, 11), SensorChain::new(&p, set, 11));
         let mut truth = Truth::default();
         for k in 0..500 {
             let phase = k as f64 * 0.05;
