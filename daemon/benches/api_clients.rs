@@ -104,8 +104,11 @@ fn run_case(socket: &Path, subscribers: usize, runs_before: u64) -> Case {
     if subscribers > 0 {
         op.subscribe();
     }
-    let r = op.req(json!({"v": 1, "req": "take_control"}), &mut dummy);
-    assert_eq!(r["ok"], json!(true), "{r}");
+    for req in ["take_control", "acknowledge"] {
+        // The server starts latched; acknowledging a clear latch is harmless.
+        let r = op.req(json!({"v": 1, "req": req}), &mut dummy);
+        assert_eq!(r["ok"], json!(true), "{r}");
+    }
     let others: Vec<_> = (1..subscribers)
         .map(|_| {
             let mut c = Conn::open(socket);

@@ -105,6 +105,12 @@ impl Client {
         self.req(json!({"v": 1, "req": name}))
     }
 
+    /// Takes control and acknowledges the latch the server starts with.
+    fn operate(&mut self) {
+        assert_ok(&self.simple("take_control"));
+        assert_ok(&self.simple("acknowledge"));
+    }
+
     /// The next line the server sends (a stream line or a reply); None at EOF.
     fn next(&mut self) -> Option<Value> {
         let mut line = String::new();
@@ -256,12 +262,20 @@ fn estop_is_open_to_observers_and_latches_until_the_operator_acknowledges() {
     let mut op = server.client();
     let mut obs = server.client();
     assert_ok(&op.simple("take_control"));
+    // The server starts latched: after a crash the bench may have tripped.
+    let s = obs.simple("status");
+    assert_eq!(s["estop_latched"], json!(true), "{s}");
+    assert_eq!(s["latched_by"], json!("boot"), "{s}");
+    let start = json!({"v": 1, "req": "start", "procedure": "six-decentralized"});
+    assert_err(&op.req(start.clone()), "starts faulted");
+    assert_ok(&op.simple("acknowledge"));
+    assert_eq!(obs.simple("status")["latched_by"], Value::Null);
     let r = obs.simple("estop");
     assert_ok(&r);
     assert_eq!(obs.simple("status")["estop_latched"], json!(true));
+    assert_eq!(obs.simple("status")["latched_by"], json!("estop"));
     assert_err(&obs.simple("acknowledge"), "observe");
-    let start = json!({"v": 1, "req": "start", "procedure": "six-decentralized"});
-    assert_err(&op.req(start), "latched");
+    assert_err(&op.req(start), "e-stop is latched");
     assert_ok(&op.simple("acknowledge"));
     assert_eq!(obs.simple("status")["estop_latched"], json!(false));
     assert_err(
@@ -276,7 +290,7 @@ fn start_then_abort_lands_and_is_reported() {
     let server = Server::start(&[]);
     let mut op = server.client();
     let mut obs = server.client();
-    assert_ok(&op.simple("take_control"));
+    op.operate();
     let r = op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"}));
     assert_ok(&r);
     assert_err(
@@ -311,7 +325,7 @@ fn losing_the_operator_during_a_run_lands_the_bogie() {
     let server = Server::start(&[]);
     let mut op = server.client();
     let mut obs = server.client();
-    assert_ok(&op.simple("take_control"));
+    op.operate();
     assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
     std::thread::sleep(Duration::from_millis(1000));
     drop(op);
@@ -383,7 +397,7 @@ fn telemetry_during_a_lockstep_run_is_decimated_with_min_and_max() {
     assert_ok(&r);
     assert_eq!(r["id"], json!(9));
     assert_eq!(r["subscribed"]["rate_hz"], json!(100.0));
-    assert_ok(&op.simple("take_control"));
+    op.operate();
     assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
     let windows = sub.windows_until_finished();
     assert!(windows.len() > 100, "{} windows", windows.len());
@@ -444,7 +458,7 @@ fn a_client_that_stops_reading_is_dropped_and_does_not_delay_another() {
     let sub = json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": 1000});
     assert_ok(&stalled.req(sub.clone()));
     assert_ok(&reader.req(sub));
-    assert_ok(&op.simple("take_control"));
+    op.operate();
     assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
     // The reader gets the whole run while the stalled client reads nothing.
     let windows = reader.windows_until_finished();
@@ -584,7 +598,7 @@ fn set_gap_in_the_hold_moves_the_gap_and_out_of_range_or_observers_are_refused()
     let mut obs = server.client();
     let set = |g: f64| json!({"v": 1, "req": "set_gap", "gap_m": g});
     assert_err(&op.req(set(0.0105)), "observe");
-    assert_ok(&op.simple("take_control"));
+    op.operate();
     assert_err(&op.req(set(0.0105)), "no run");
     assert_ok(
         &sub.req(json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": 50, "events": false})),

@@ -181,6 +181,9 @@ pub struct Session {
     pub controller: Option<String>,
     pub clients: usize,
     pub estop_latched: bool,
+    /// What set the latch (`status.latched_by`): the server's start
+    /// (`boot`: it starts faulted) or an e-stop.
+    pub latched_at_boot: bool,
     pub procedures: Vec<(String, String)>,
 }
 
@@ -619,6 +622,7 @@ impl App {
             }
             "estop" => {
                 self.session.estop_latched = true;
+                self.session.latched_at_boot = false;
                 let stopped = v["run_stopped"].as_bool().unwrap_or(false);
                 self.log(format!(
                     "> E-STOP sent{}",
@@ -631,6 +635,7 @@ impl App {
             }
             "acknowledge" => {
                 self.session.estop_latched = false;
+                self.session.latched_at_boot = false;
                 self.log("> acknowledged".into());
             }
             "abort" => self.log("> abort: landing".into()),
@@ -652,6 +657,7 @@ impl App {
         };
         s.clients = v["clients"].as_array().map_or(0, Vec::len);
         s.estop_latched = v["estop_latched"].as_bool().unwrap_or(false);
+        s.latched_at_boot = v["latched_by"] == "boot";
         match &v["run"] {
             Value::Null => {}
             run => {

@@ -168,6 +168,12 @@ fn the_operator_lifts_to_the_hold_and_the_estop_latches_in_the_interlock_panel()
 
     guard.keys(&["t"]);
     guard.wait_for("OPERATOR | control: you");
+    // The server starts latched: acknowledge before the first start.
+    guard.wait_for("LATCHED at start");
+    guard.keys(&["k"]);
+    guard.wait_for("Acknowledge the e-stop latch?");
+    guard.keys(&["y"]);
+    guard.wait_for("acknowledged");
 
     guard.keys(&["p"]);
     guard.wait_for("Start which procedure?");

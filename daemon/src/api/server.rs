@@ -249,8 +249,12 @@ struct State {
     run: Option<RunSlot>,
     last_run: Option<Value>,
     runs: u64,
-    /// Set by an e-stop, cleared by the operator's acknowledge: no start until then.
+    /// Set at boot and by an e-stop, cleared by the operator's acknowledge:
+    /// no start until then (the daemon starts faulted, SAFETY.md).
     estop_latched: bool,
+    /// What set the latch: `boot` (the server started: after a crash the
+    /// bench may have tripped) or `estop`.
+    latched_by: &'static str,
     /// The TCP port listened on, if any.
     tcp_port: Option<u16>,
 }
@@ -391,6 +395,8 @@ pub fn serve(opts: ServeOptions, stop: Arc<AtomicBool>) -> io::Result<()> {
         opts,
         state: Mutex::new(State {
             tcp_port,
+            estop_latched: true,
+            latched_by: "boot",
             ..State::default()
         }),
         hub: Hub::default(),
@@ -729,6 +735,7 @@ fn status(st: &State, peer: Peer) -> Value {
         "runs": st.runs,
         "last_run": st.last_run,
         "estop_latched": st.estop_latched,
+        "latched_by": st.estop_latched.then_some(st.latched_by),
         "tcp_port": st.tcp_port,
         "you_may_control": peer.may_control,
     })
@@ -791,6 +798,7 @@ fn handle(shared: &Arc<Shared>, peer: Peer, id: Option<Value>, req: Request) -> 
             // Open to every client: safety first.
             let mut st = shared.lock();
             st.estop_latched = true;
+            st.latched_by = "estop";
             let running = match &st.run {
                 Some(RunSlot {
                     control: Some(c), ..
@@ -884,7 +892,12 @@ fn start(shared: &Arc<Shared>, peer: Peer, procedure: String) -> Result<Value, S
         let mut st = shared.lock();
         require_control(&st, peer, "start")?;
         if st.estop_latched {
-            return Err("start refused: the e-stop is latched; acknowledge first".into());
+            return Err(if st.latched_by == "boot" {
+                "start refused: maglevd starts faulted (a crash may have tripped the bench); acknowledge first"
+            } else {
+                "start refused: the e-stop is latched; acknowledge first"
+            }
+            .into());
         }
         if let Some(r) = &st.run {
             return Err(format!("start refused: {} is running", r.procedure));
