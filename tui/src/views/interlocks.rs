@@ -57,7 +57,10 @@ pub fn render(f: &mut Frame, area: Rect, app: &App) {
     ];
     if let Source::Live { .. } = app.source {
         let latch = if app.session.estop_latched && app.session.latched_at_boot {
-            Span::styled("LATCHED at start (k: acknowledge)", level_style(Level::Alarm))
+            Span::styled(
+                "LATCHED at start (k: acknowledge)",
+                level_style(Level::Alarm),
+            )
         } else if app.session.estop_latched {
             Span::styled("LATCHED (k: acknowledge)", level_style(Level::Alarm))
         } else {
