@@ -165,6 +165,13 @@ pub enum TestInput {
     LateralRelease { offset_m: f64, release_s: f64 },
 }
 
+/// The time into a window that starts at `start_s` and lasts `duration_s`,
+/// open at both ends; None outside it (the test input is then zero).
+fn within(t_s: f64, start_s: f64, duration_s: f64) -> Option<f64> {
+    let tau = t_s - start_s;
+    (tau > 0.0 && tau < duration_s).then_some(tau)
+}
+
 impl TestInput {
     pub fn name(&self) -> &'static str {
         match self {
@@ -218,29 +225,18 @@ impl TestInput {
                 freq_hz,
                 start_s,
                 duration_s,
-            } => {
-                let tau = t_s - start_s;
-                if tau <= 0.0 || tau >= duration_s {
-                    0.0
-                } else {
-                    amplitude_m * (2.0 * PI * freq_hz * tau).sin()
-                }
-            }
+            } => within(t_s, start_s, duration_s)
+                .map_or(0.0, |tau| amplitude_m * (2.0 * PI * freq_hz * tau).sin()),
             Self::Chirp {
                 amplitude_m,
                 start_hz,
                 end_hz,
                 start_s,
                 duration_s,
-            } => {
-                let tau = t_s - start_s;
-                if tau <= 0.0 || tau >= duration_s {
-                    0.0
-                } else {
-                    let k = (end_hz - start_hz) / duration_s;
-                    amplitude_m * (2.0 * PI * (start_hz * tau + 0.5 * k * tau * tau)).sin()
-                }
-            }
+            } => within(t_s, start_s, duration_s).map_or(0.0, |tau| {
+                let k = (end_hz - start_hz) / duration_s;
+                amplitude_m * (2.0 * PI * (start_hz * tau + 0.5 * k * tau * tau)).sin()
+            }),
             _ => 0.0,
         }
     }
@@ -647,4 +643,37 @@ pub fn list(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
         .collect();
     v.sort();
     Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sinusoid_and_chirp_run_only_inside_their_window() {
+        let sine = TestInput::Sinusoid {
+            amplitude_m: 0.0005,
+            freq_hz: 2.0,
+            start_s: 1.0,
+            duration_s: 2.0,
+        };
+        assert_eq!(sine.gap_offset_m(0.9), 0.0);
+        assert!(
+            (sine.gap_offset_m(1.125) - 0.0005).abs() < 1e-12,
+            "a quarter period in"
+        );
+        assert_eq!(sine.gap_offset_m(3.0), 0.0);
+        let chirp = TestInput::Chirp {
+            amplitude_m: 0.0002,
+            start_hz: 0.5,
+            end_hz: 20.0,
+            start_s: 0.5,
+            duration_s: 3.0,
+        };
+        assert_eq!(chirp.gap_offset_m(0.5), 0.0);
+        assert_eq!(chirp.gap_offset_m(3.6), 0.0);
+        // Phase 2 pi (f0 tau + k tau^2 / 2): at tau = 0.5 s, 2 pi (0.25 + 0.8125).
+        let want = 0.0002 * (2.0 * std::f64::consts::PI * (0.25 + 0.5 * 6.5 * 0.25_f64)).sin();
+        assert!((chirp.gap_offset_m(1.0) - want).abs() < 1e-15);
+    }
 }
