@@ -41,30 +41,74 @@ pub const ANCHOR_REACH: f64 = 1e-2;
 /// How far an anchor may fall behind before a user should take a new one.
 pub const ANCHOR_REFRESH: f64 = 1e-3;
 
-/// `ln(1 + x)` for |x| <= 1e-2 by its series to x^6 (error below 2e-15).
-/// Coefficients as constants: multiplications only (a division costs as
-/// much as a dozen of them).
+/// `ln(1 + x)` for |x| <= 1e-2 by its series to x^6 (error below 2e-15),
+/// `x ((1 - x/2) + x^2 (1/3 - x/4) + x^4 (1/5 - x/6))`: Estrin's grouping,
+/// fused multiply-adds and constant coefficients keep the dependency chain
+/// four operations deep (the plant's hot path waits on it every stage).
+/// `mul_add` rounds once on every machine (an FMA instruction or libm's
+/// exact `fma`), so the result is the same bits everywhere.
 #[inline(always)]
 fn ln1p_small(x: f64) -> f64 {
-    x * (1.0 - x * (0.5 - x * (1.0 / 3.0 - x * (0.25 - x * (0.2 - x * (1.0 / 6.0))))))
+    let x2 = x * x;
+    let x4 = x2 * x2;
+    let low = (-0.5f64).mul_add(x, 1.0);
+    let mid = (-0.25f64).mul_add(x, 1.0 / 3.0);
+    let high = (-1.0f64 / 6.0).mul_add(x, 0.2);
+    x * high.mul_add(x4, mid.mul_add(x2, low))
 }
 
-/// `atan(x)` for |x| <= 1e-2 by its series to x^7 (error below 1e-18).
+/// `atan(x)` for |x| <= 1e-2 by its series to x^7 (error below 1e-18),
+/// `x ((1 - x^2/3) + x^4 (1/5 - x^2/7))`, grouped as [`ln1p_small`].
 #[inline(always)]
 fn atan_small(x: f64) -> f64 {
     let x2 = x * x;
-    x * (1.0 - x2 * (1.0 / 3.0 - x2 * (0.2 - x2 * (1.0 / 7.0))))
+    let x4 = x2 * x2;
+    let low = (-1.0f64 / 3.0).mul_add(x2, 1.0);
+    let high = (-1.0f64 / 7.0).mul_add(x2, 0.2);
+    x * high.mul_add(x4, low)
 }
 
 /// `(1 + x)^(-1/8)` in the operating range (x = (B / B_sat)^8 below 1e-2,
-/// B < 0.9 B_sat): the binomial series to x^4, exact to 4e-12.
-#[inline]
+/// B < 0.9 B_sat): the binomial series to x^4, exact to 4e-12, as
+/// `(1 - x/8) + x^2 (9/128 - 51 x/1024) + x^4 1275/32768`.
+#[inline(always)]
 fn saturation_series(r8: f64) -> f64 {
-    1.0 - r8 * (1.0 / 8.0 - r8 * (9.0 / 128.0 - r8 * (51.0 / 1024.0 - r8 * 1275.0 / 32768.0)))
+    let r2 = r8 * r8;
+    let low = (-0.125f64).mul_add(r8, 1.0);
+    let mid = (-51.0f64 / 1024.0).mul_add(r8, 9.0 / 128.0);
+    (1275.0 / 32768.0 * r2).mul_add(r2, mid.mul_add(r2, low))
+}
+
+/// The larger of two distances, as one machine max (no NaN handling: a NaN
+/// state gives NaN terms whichever way it is then judged).
+#[inline(always)]
+fn larger(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// The largest of `values` (distances, non-negative), so a loop over
+/// magnets tests once whether any needs its exact form. Halved pairwise, so
+/// the maxima run across whole vector registers.
+#[inline(always)]
+pub fn farthest<const N: usize>(values: &[f64; N]) -> f64 {
+    let mut v = *values;
+    let mut n = N;
+    while n > 1 {
+        let half = n / 2;
+        for i in 0..half {
+            v[i] = larger(v[i], v[i + n - half]);
+        }
+        n -= half;
+    }
+    larger(v[0], 0.0)
 }
 
 /// `(1 + x)^(-1/8)` by three square roots.
-#[inline]
+#[inline(always)]
 fn saturation_exact(r8: f64) -> f64 {
     1.0 / (1.0 + r8).sqrt().sqrt().sqrt()
 }
@@ -120,7 +164,7 @@ impl<const N: usize> AnchorBank<N> {
     }
 
     /// Slot `i`'s anchor.
-    #[inline]
+    #[inline(always)]
     pub fn get(&self, i: usize) -> MagnetAnchor {
         MagnetAnchor {
             terms: LawTerms {
@@ -136,7 +180,7 @@ impl<const N: usize> AnchorBank<N> {
     }
 
     /// Puts `anchor` into slot `i`.
-    #[inline]
+    #[inline(always)]
     pub fn set(&mut self, i: usize, anchor: &MagnetAnchor) {
         let t = &anchor.terms;
         self.gap_m[i] = t.gap_m;
@@ -163,7 +207,7 @@ pub struct PointBank<const N: usize> {
 
 impl<const N: usize> PointBank<N> {
     /// Point `i`.
-    #[inline]
+    #[inline(always)]
     pub fn get(&self, i: usize) -> MagnetPoint {
         MagnetPoint {
             inv_gap2: self.inv_gap2[i],
@@ -174,7 +218,7 @@ impl<const N: usize> PointBank<N> {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     fn set(&mut self, i: usize, terms: &LawTerms, point: &MagnetPoint) {
         self.inv_gap[i] = terms.inv_gap;
         self.inv_gap2[i] = point.inv_gap2;
@@ -225,7 +269,7 @@ impl MagnetModel {
     }
 
     /// The transcendental terms at (z, y), evaluated exactly.
-    #[inline]
+    #[inline(always)]
     pub fn terms(&self, gap_m: f64, lateral_m: f64) -> LawTerms {
         let inv_gap = 1.0 / gap_m;
         let w = lateral_m * inv_gap;
@@ -253,18 +297,27 @@ impl MagnetModel {
     /// atan((w - w0) / (1 + w w0))`, `ln(1 + w^2) = ln(1 + w0^2) + ln(1 + s)`, each
     /// small argument's series taken far enough to agree with [`Self::terms`] to
     /// about 1e-14. The flag is false when (z, y) lies farther than
-    /// [`ANCHOR_REACH`]: the terms are then not to be used. Branch-free, so a loop
-    /// over magnets can be vectorized.
-    #[inline]
+    /// [`ANCHOR_REACH`]: the terms are then not to be used.
+    #[inline(always)]
     pub fn terms_near(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> (LawTerms, bool) {
+        let (terms, distance) = self.series_near(a, gap_m, lateral_m);
+        (terms, distance <= ANCHOR_REACH)
+    }
+
+    /// [`Self::terms_near`]'s series, with the distance to compare with
+    /// [`ANCHOR_REACH`]: the largest of the three small arguments. Branch-free,
+    /// so a loop over magnets is vectorized.
+    #[inline(always)]
+    fn series_near(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> (LawTerms, f64) {
         let t0 = &a.terms;
         let r = (gap_m - t0.gap_m) * t0.inv_gap;
         let inv_gap = 1.0 / gap_m;
         let w = lateral_m * inv_gap;
-        let d = (w - t0.w) / (1.0 + w * t0.w);
+        // (w - w0) / (1 + w w0) with numerator and denominator times z: one
+        // division straight from (z, y), beside 1/z rather than after it.
+        let d = (-t0.w).mul_add(gap_m, lateral_m) / lateral_m.mul_add(t0.w, gap_m);
         let s = (w - t0.w) * (w + t0.w) * a.inv_one_plus_w2;
-        let in_reach =
-            r.abs() <= ANCHOR_REACH && d.abs() <= ANCHOR_REACH && s.abs() <= ANCHOR_REACH;
+        let distance = larger(larger(r.abs(), d.abs()), s.abs());
         let terms = LawTerms {
             gap_m,
             inv_gap,
@@ -273,7 +326,7 @@ impl MagnetModel {
             ln1p_w2: t0.ln1p_w2 + ln1p_small(s),
             ln_gap: t0.ln_gap + ln1p_small(r),
         };
-        (terms, in_reach)
+        (terms, distance)
     }
 
     /// The terms at (z, y) near `anchor` by [`Self::terms_near`], or exactly
@@ -287,8 +340,9 @@ impl MagnetModel {
 
     /// [`Self::at_near`] at `N` points, point i near anchor i: the series for
     /// all of them in one branch-free (vectorizable) pass, then the exact laws
-    /// for any point out of its anchor's reach. Point by point the same
-    /// numbers as [`Self::at_near`].
+    /// for any point out of its anchor's reach (one test of the farthest
+    /// point, not a branch per point). Point by point the same numbers as
+    /// [`Self::at_near`].
     #[inline(always)]
     pub fn points_near<const N: usize>(
         &self,
@@ -304,47 +358,56 @@ impl MagnetModel {
             bracket_over_gap: [0.0; N],
             inductance_h: [0.0; N],
         };
-        let mut in_reach = [true; N];
+        let mut distance = [0.0; N];
         for i in 0..N {
-            let (terms, reach) = self.terms_near(&anchors.get(i), gap_m[i], lateral_m[i]);
+            let (terms, d) = self.series_near(&anchors.get(i), gap_m[i], lateral_m[i]);
             bank.set(i, &terms, &self.point(&terms));
-            in_reach[i] = reach;
+            distance[i] = d;
         }
-        for i in 0..N {
-            if !in_reach[i] {
-                let terms = self.terms(gap_m[i], lateral_m[i]);
-                bank.set(i, &terms, &self.point(&terms));
+        if farthest(&distance) > ANCHOR_REACH {
+            for i in 0..N {
+                if distance[i] > ANCHOR_REACH {
+                    let terms = self.terms(gap_m[i], lateral_m[i]);
+                    bank.set(i, &terms, &self.point(&terms));
+                }
             }
         }
         bank
     }
 
-    /// Whether `anchor` is still close enough to (z, y) to serve the steps to come.
-    pub fn anchor_is_fresh(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> bool {
+    /// How far (z, y) has moved from `anchor`: the relative gap change or
+    /// the change of y/z, whichever is larger. Above [`ANCHOR_REFRESH`] a new
+    /// anchor should serve the steps to come.
+    #[inline(always)]
+    pub fn anchor_staleness(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> f64 {
         let r = (gap_m - a.terms.gap_m) * a.terms.inv_gap;
         let dw = lateral_m / gap_m - a.terms.w;
-        r.abs() <= ANCHOR_REFRESH && dw.abs() <= ANCHOR_REFRESH
+        larger(r.abs(), dw.abs())
     }
 
     /// Every law's gap- and offset-dependent factor from the terms.
-    #[inline]
+    #[inline(always)]
     pub fn point(&self, t: &LawTerms) -> MagnetPoint {
         let fringe = self.fringe_per_gap * t.gap_m;
         // The bracket of Eq. 2.31 / 4.25: 1 + 2z/(pi W) [1 + ln(1 + w^2)/2 - w atan w].
         let w_atan_w = t.w * t.atan_w;
-        let bracket = 1.0 + fringe * (1.0 + 0.5 * t.ln1p_w2 - w_atan_w);
+        let bracket = fringe.mul_add(0.5f64.mul_add(t.ln1p_w2, 1.0) - w_atan_w, 1.0);
         let bracket_centred = 1.0 + fringe;
         // Eq. 2.9, as printed: ln(1/z) with z in metres.
-        let eq2_9 = self.inductance_coeff * (self.pole_width_m * t.inv_gap - 2.0 / PI * t.ln_gap);
+        let eq2_9 = self.inductance_coeff
+            * self
+                .pole_width_m
+                .mul_add(t.inv_gap, -2.0 / PI * t.ln_gap);
         MagnetPoint {
             inv_gap2: t.inv_gap * t.inv_gap,
             // rho of Eq. 2.20: 1 + 2z/(pi W) (1 - w atan w).
-            rho: 1.0 + fringe * (1.0 - w_atan_w),
+            rho: fringe.mul_add(1.0 - w_atan_w, 1.0),
             // epsilon of Eq. 2.21: 2z/(pi W) atan w.
             epsilon: fringe * t.atan_w,
             bracket_over_gap: bracket * t.inv_gap,
-            // Eq. 2.9 times Eq. 2.31's lateral factor L231(z, y) / L231(z, 0).
-            inductance_h: eq2_9 * bracket / bracket_centred,
+            // Eq. 2.9 times Eq. 2.31's lateral factor L231(z, y) / L231(z, 0)
+            // (the division by the centred bracket first: it waits on z only).
+            inductance_h: eq2_9 / bracket_centred * bracket,
         }
     }
 
@@ -369,9 +432,9 @@ impl MagnetModel {
     }
 
     /// Lift force at a point already evaluated.
-    #[inline]
+    #[inline(always)]
     pub fn lift_at(&self, point: &MagnetPoint, current_a: f64) -> f64 {
-        self.force_coeff * current_a * current_a * point.inv_gap2 * point.rho
+        current_a * current_a * (self.force_coeff * point.inv_gap2 * point.rho)
     }
 
     /// Lateral force on the magnet, Eq. 2.21 (N, in +y). It pulls the magnet
@@ -381,9 +444,9 @@ impl MagnetModel {
     }
 
     /// Lateral force at a point already evaluated.
-    #[inline]
+    #[inline(always)]
     pub fn lateral_at(&self, point: &MagnetPoint, current_a: f64) -> f64 {
-        -self.force_coeff * current_a * current_a * point.inv_gap2 * point.epsilon
+        -(current_a * current_a) * (self.force_coeff * point.inv_gap2 * point.epsilon)
     }
 
     /// The current that makes the lift force `force_n` at this gap and
@@ -405,9 +468,9 @@ impl MagnetModel {
     }
 
     /// Flux density at a point already evaluated.
-    #[inline]
+    #[inline(always)]
     pub fn flux_density_at(&self, point: &MagnetPoint, current_a: f64) -> f64 {
-        self.flux_coeff * current_a * point.bracket_over_gap
+        current_a * (self.flux_coeff * point.bracket_over_gap)
     }
 
     /// The factor by which saturation lowers the flux density of Eq. 4.25:
@@ -415,7 +478,7 @@ impl MagnetModel {
     /// `(1 + (B / B_sat)^8)^(-1/8)` in between. Chapter 2's laws leave
     /// saturation out; the simulated plant multiplies B by this factor and the
     /// force (which goes as B^2, Eq. 2.57) by its square.
-    #[inline]
+    #[inline(always)]
     pub fn saturation_factor(&self, flux_density_t: f64) -> f64 {
         let r8 = self.saturation_ratio8(flux_density_t);
         if r8 < SATURATION_SERIES_BELOW {
@@ -435,16 +498,18 @@ impl MagnetModel {
             r8[i] = self.saturation_ratio8(flux_density_t[i]);
             factor[i] = saturation_series(r8[i]);
         }
-        for i in 0..N {
-            if r8[i] >= SATURATION_SERIES_BELOW {
-                factor[i] = saturation_exact(r8[i]);
+        if farthest(&r8) >= SATURATION_SERIES_BELOW {
+            for i in 0..N {
+                if r8[i] >= SATURATION_SERIES_BELOW {
+                    factor[i] = saturation_exact(r8[i]);
+                }
             }
         }
         factor
     }
 
     /// (B / B_sat)^8.
-    #[inline]
+    #[inline(always)]
     fn saturation_ratio8(&self, flux_density_t: f64) -> f64 {
         let r = flux_density_t * self.inv_saturation_flux_density_t;
         let r2 = r * r;

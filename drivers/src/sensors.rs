@@ -92,25 +92,33 @@ pub struct Quantizer {
 impl Quantizer {
     /// See [`AdcRange::quantize`]. Inlined across crates: the simulated
     /// sensor chain quantizes 26 channels a scan in its hot loop.
-    #[inline]
+    #[inline(always)]
     pub fn quantize(&self, volts: f64) -> f64 {
-        // Clamped to [0, top] first, truncation is the floor (and, unlike
-        // `floor`, needs no libm call on baseline x86-64).
-        let mut code =
-            ((volts - self.min_v) * self.codes_per_v).clamp(0.0, self.top_code) as u32 as f64;
+        // Clamped to [0, top] first (a NaN to 0). `floor` and the selects of
+        // the settling below keep a loop of conversions vectorized (a float
+        // to integer cast is scalar on AVX2); on baseline x86-64 `floor` is a
+        // libm call, but the simulator's hot path runs compiled for AVX2.
+        let code = ((volts - self.min_v) * self.codes_per_v)
+            .max(0.0)
+            .min(self.top_code)
+            .floor();
         // The product can land a hair below an exact level (which would make
         // quantize(quantize(v)) one code lower): settle on the highest code
         // whose level, computed as returned, is not above the input.
-        if code < self.top_code && self.level_v(code + 1.0) <= volts {
-            code += 1.0;
-        } else if code > 0.0 && self.level_v(code) > volts {
-            code -= 1.0;
-        }
+        let up = (code < self.top_code) & (self.level_v(code + 1.0) <= volts);
+        let down = (code > 0.0) & (self.level_v(code) > volts);
+        let code = if up {
+            code + 1.0
+        } else if down {
+            code - 1.0
+        } else {
+            code
+        };
         self.level_v(code)
     }
 
     /// The voltage a code stands for.
-    #[inline]
+    #[inline(always)]
     fn level_v(&self, code: f64) -> f64 {
         self.min_v + code * self.step_v
     }

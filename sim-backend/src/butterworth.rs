@@ -96,10 +96,12 @@ impl<const N: usize> FilterBank<N> {
         for (j, s) in f.sections[..f.count].iter().enumerate() {
             let (z1, z2) = (&mut self.z1[j], &mut self.z2[j]);
             for c in 0..N {
+                // Fused multiply-adds, the input's terms first: each
+                // section's output is one operation after its input.
                 let x = samples[c];
-                let y = s.b0 * x + z1[c];
-                z1[c] = s.b1 * x - s.a1 * y + z2[c];
-                z2[c] = s.b2 * x - s.a2 * y;
+                let y = s.b0.mul_add(x, z1[c]);
+                z1[c] = (-s.a1).mul_add(y, s.b1.mul_add(x, z2[c]));
+                z2[c] = (-s.a2).mul_add(y, s.b2 * x);
                 samples[c] = y;
             }
         }

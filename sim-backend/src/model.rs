@@ -136,20 +136,6 @@ impl BogieModel {
         })
     }
 
-    /// The gap at magnet i for the given coordinates (rail not displaced).
-    pub fn gap_m(&self, i: usize, c: &Coords) -> f64 {
-        let mut gap = c.heave + c.roll * self.magnet_y_m[i] - c.pitch * self.magnet_x_m[i];
-        for k in 0..self.modes {
-            gap += self.mode_shape[k][i] * c.modal[k];
-        }
-        gap
-    }
-
-    /// The lateral position of magnet i's station (m, left +).
-    pub fn lateral_m(&self, i: usize, c: &Coords) -> f64 {
-        c.lateral + c.yaw * self.magnet_x_m[i]
-    }
-
     /// The static compression of one skid under the bogie's weight.
     pub fn skid_static_compression_m(&self) -> f64 {
         self.mass_kg * self.gravity_m_s2 / MAGNETS as f64 / self.skid_stiffness_n_per_m

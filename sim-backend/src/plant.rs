@@ -7,13 +7,16 @@
 //! rail. Integrated with classical RK4 at a fixed step, inputs held over each
 //! control period (zero-order hold, as the DAQ's outputs are).
 
-use maglev_calibration::magnetics::AnchorBank;
+use maglev_calibration::magnetics::{farthest, AnchorBank, ANCHOR_REFRESH};
 
 use crate::disturbance::Disturbances;
 use crate::model::{BogieModel, Coords, MAGNETS, MAX_MODES};
 
 /// Number of generalized coordinates (5 rigid + the flexible slots).
 const NQ: usize = 5 + MAX_MODES;
+// `stations_at` and `mechanics` write out their sums over the four modes
+// and the six magnets as trees.
+const _: () = assert!(MAX_MODES == 4 && MAGNETS == 6);
 /// Length of the state vector: coordinates, rates, coil currents.
 const NX: usize = 2 * NQ + MAGNETS;
 const CURRENT: usize = 2 * NQ;
@@ -135,9 +138,8 @@ pub struct Plant {
     contacts: ContactLog,
     /// The magnets' forces at the present state, valid until it changes.
     forces_now: Forces,
-    /// The sign of each coil current at the start of the present step: a
-    /// freewheeling coil sees the bus against that sign for the whole step.
-    freewheel_sign: [f64; MAGNETS],
+    /// What each amplifier does over the present step (see [`CoilDrive`]).
+    drive: CoilDrive,
     /// The state derivative's mechanical part (rates and accelerations) at
     /// the present state and forces; it does not depend on the inputs, so it
     /// serves both the truth and the next step's first stage.
@@ -223,6 +225,9 @@ struct Forces {
     down_force_n: [f64; LANES],
     flux_density_t: [f64; LANES],
     inductance_h: [f64; LANES],
+    /// 1 / L: the coils multiply (it waits on the stations only, so the
+    /// division runs beside the force laws, not after them).
+    inv_inductance_per_h: [f64; LANES],
 }
 
 impl Plant {
@@ -254,7 +259,7 @@ impl Plant {
             truth: Truth::default(),
             contacts: ContactLog::default(),
             forces_now: Forces::default(),
-            freewheel_sign: [0.0; MAGNETS],
+            drive: CoilDrive::default(),
             mechanics_now: [0.0; NX],
             anchors: AnchorBank::filled(&first_anchor),
             coil_open: [false; MAGNETS],
@@ -348,18 +353,11 @@ impl Plant {
     fn rk4_step(&mut self, h: f64) {
         let t = self.t;
         let x0 = self.x;
-        for i in 0..MAGNETS {
-            let current = x0[CURRENT + i];
-            self.freewheel_sign[i] = if current == 0.0 {
-                0.0
-            } else {
-                current.signum()
-            };
-        }
+        self.drive = self.coil_drive();
         // The first stage's forces and mechanics are the present ones
         // (refresh_forces has them); only the coils see the new inputs.
         let mut k1 = self.mechanics_now;
-        k1[CURRENT..].copy_from_slice(&self.coils(&self.forces_now).1);
+        k1[CURRENT..].copy_from_slice(&self.coils(&self.forces_now).1[..MAGNETS]);
         let x1 = axpy(&x0, 0.5 * h, &k1);
         let k2 = self.derivative(t + 0.5 * h, &x1, &self.forces(t + 0.5 * h, &x1));
         let x2 = axpy(&x0, 0.5 * h, &k2);
@@ -367,7 +365,7 @@ impl Plant {
         let x3 = axpy(&x0, h, &k3);
         let k4 = self.derivative(t + h, &x3, &self.forces(t + h, &x3));
         for j in 0..NX {
-            self.x[j] = x0[j] + h / 6.0 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j]);
+            self.x[j] = (h / 6.0).mul_add((k1[j] + k4[j]) + 2.0 * (k2[j] + k3[j]), x0[j]);
         }
         self.t = t + h;
         // A disabled amplifier's diodes stop conducting when the current
@@ -403,6 +401,25 @@ impl Plant {
         self.config.drive == Drive::Amplifier && !self.inputs.amplifier_enabled[i]
     }
 
+    /// The amplifiers' inputs and state for the step about to be taken,
+    /// padded to the hot path's lanes. A disabled amplifier's coil
+    /// freewheels through its diodes: it sees the bus against the sign its
+    /// current has at the start of the step, for the whole step.
+    #[inline(always)]
+    fn coil_drive(&self) -> CoilDrive {
+        let bus = self.model.bus_voltage_v;
+        let mut d = CoilDrive::default();
+        for i in 0..MAGNETS {
+            let current = self.x[CURRENT + i];
+            let sign = if current == 0.0 { 0.0 } else { current.signum() };
+            d.command_a[i] = self.inputs.current_command_a[i];
+            d.enabled[i] = self.inputs.amplifier_enabled[i];
+            d.open[i] = self.coil_open[i];
+            d.freewheel_v[i] = -bus * sign;
+        }
+        d
+    }
+
     /// While a lateral release test holds the bogie, its lateral position is
     /// fixed at the offset and its yaw at zero.
     fn apply_holds(&mut self) {
@@ -418,11 +435,20 @@ impl Plant {
     #[inline(always)]
     fn refresh_anchors(&mut self, s: &Stations) {
         let mm = &self.model.magnet;
+        let mut law_gap_m = [0.0; LANES];
+        let mut staleness = [0.0; LANES];
         for i in 0..LANES {
-            let z = s.gap_m[i].max(self.model.force_floor_gap_m);
-            let u = s.lateral_offset_m[i];
-            if !mm.anchor_is_fresh(&self.anchors.get(i), z, u) {
-                self.anchors.set(i, &mm.anchor(z, u));
+            law_gap_m[i] = s.gap_m[i].max(self.model.force_floor_gap_m);
+            staleness[i] =
+                mm.anchor_staleness(&self.anchors.get(i), law_gap_m[i], s.lateral_offset_m[i]);
+        }
+        // One test for all magnets; most steps need no new anchor.
+        if farthest(&staleness) > ANCHOR_REFRESH {
+            for i in 0..LANES {
+                if staleness[i] > ANCHOR_REFRESH {
+                    self.anchors
+                        .set(i, &mm.anchor(law_gap_m[i], s.lateral_offset_m[i]));
+                }
             }
         }
     }
@@ -435,19 +461,20 @@ impl Plant {
         let l = &self.layout;
         let (rail_m, rail_rate) = self.config.disturbances.rail_m(t);
         let mut s = Stations::default();
+        // Rigid part and modal part apart, each a shallow tree of fused
+        // multiply-adds, then summed: a short dependency chain per stage.
+        let ms = &l.mode_shape;
         for i in 0..LANES {
             let (xi, yi) = (l.x_m[i], l.y_m[i]);
-            s.gap_m[i] = x[0] + x[1] * yi - x[2] * xi - rail_m;
-            s.gap_rate_m_s[i] = x[NQ] + x[NQ + 1] * yi - x[NQ + 2] * xi - rail_rate;
-            s.lateral_offset_m[i] = x[3] + x[4] * xi + l.stagger_m[i];
-            s.lateral_rate_m_s[i] = x[NQ + 3] + x[NQ + 4] * xi;
-        }
-        for k in 0..MAX_MODES {
-            let (q, q_rate) = (x[5 + k], x[NQ + 5 + k]);
-            for i in 0..LANES {
-                s.gap_m[i] += l.mode_shape[k][i] * q;
-                s.gap_rate_m_s[i] += l.mode_shape[k][i] * q_rate;
-            }
+            let modal = ms[0][i].mul_add(x[5], ms[1][i] * x[6])
+                + ms[2][i].mul_add(x[7], ms[3][i] * x[8]);
+            let modal_rate = ms[0][i].mul_add(x[NQ + 5], ms[1][i] * x[NQ + 6])
+                + ms[2][i].mul_add(x[NQ + 7], ms[3][i] * x[NQ + 8]);
+            s.gap_m[i] = x[1].mul_add(yi, (-x[2]).mul_add(xi, x[0] - rail_m)) + modal;
+            s.gap_rate_m_s[i] =
+                x[NQ + 1].mul_add(yi, (-x[NQ + 2]).mul_add(xi, x[NQ] - rail_rate)) + modal_rate;
+            s.lateral_offset_m[i] = x[4].mul_add(xi, x[3] + l.stagger_m[i]);
+            s.lateral_rate_m_s[i] = x[NQ + 4].mul_add(xi, x[NQ + 3]);
         }
         s
     }
@@ -470,70 +497,84 @@ impl Plant {
             law_gap_m[i] = gap_m[i].max(m.force_floor_gap_m);
         }
         let points = mm.points_near(&self.anchors, &law_gap_m, &s.lateral_offset_m);
-        let mut f = Forces {
-            gap_m,
-            gap_rate_m_s,
-            lateral_offset_m: s.lateral_offset_m,
-            inv_law_gap: points.inv_gap,
-            inductance_h: points.inductance_h,
-            ..Forces::default()
-        };
-        f.current_a[..MAGNETS].copy_from_slice(&x[CURRENT..]);
+        // Every array is filled lane by lane in straight loops, and the
+        // struct is built once at the end (no default to overwrite).
+        let mut current_a = [0.0; LANES];
+        current_a[..MAGNETS].copy_from_slice(&x[CURRENT..]);
+        let mut inv_inductance_per_h = [0.0; LANES];
         let mut unsaturated_b = [0.0; LANES];
-        for (i, b) in unsaturated_b.iter_mut().enumerate() {
-            *b = mm.flux_density_at(&points.get(i), f.current_a[i]);
+        for i in 0..LANES {
+            inv_inductance_per_h[i] = 1.0 / points.inductance_h[i];
+            unsaturated_b[i] = mm.flux_density_at(&points.get(i), current_a[i]);
         }
         let saturation = mm.saturation_factors(&unsaturated_b);
+        let mut lift_n = [0.0; LANES];
+        let mut lateral_n = [0.0; LANES];
+        let mut flux_density_t = [0.0; LANES];
+        let mut down_force_n = [0.0; LANES];
         for i in 0..LANES {
             let point = points.get(i);
-            let current = f.current_a[i];
+            let current = current_a[i];
             // Force goes as B^2 (Eq. 2.57): saturation lowers it by the factor squared.
             let force_factor = saturation[i] * saturation[i];
-            f.lift_n[i] = mm.lift_at(&point, current) * force_factor;
-            f.lateral_n[i] = mm.lateral_at(&point, current) * force_factor
-                - m.eddy_lateral_damping_n_s_per_m * s.lateral_rate_m_s[i];
-            f.flux_density_t[i] = unsaturated_b[i] * saturation[i];
+            lift_n[i] = mm.lift_at(&point, current) * force_factor;
+            lateral_n[i] = (-m.eddy_lateral_damping_n_s_per_m)
+                .mul_add(s.lateral_rate_m_s[i], mm.lateral_at(&point, current) * force_factor);
+            flux_density_t[i] = unsaturated_b[i] * saturation[i];
             // One-sided contacts: the skid pushes up past the resting gap,
             // the rail pushes down past zero; neither ever pulls.
             let (gap, rate) = (gap_m[i], gap_rate_m_s[i]);
-            let skid = m.skid_stiffness_n_per_m * (gap - m.resting_gap_m)
-                + m.skid_damping_n_s_per_m * rate;
-            let rail = -m.rail_stiffness_n_per_m * gap - m.rail_damping_n_s_per_m * rate;
+            let skid = m
+                .skid_stiffness_n_per_m
+                .mul_add(gap - m.resting_gap_m, m.skid_damping_n_s_per_m * rate);
+            let rail = (-m.rail_stiffness_n_per_m).mul_add(gap, -m.rail_damping_n_s_per_m * rate);
             let skid_up_n = if gap > m.resting_gap_m {
                 skid.max(0.0)
             } else {
                 0.0
             };
             let rail_down_n = if gap < 0.0 { rail.max(0.0) } else { 0.0 };
-            f.down_force_n[i] = rail_down_n - skid_up_n - f.lift_n[i];
+            down_force_n[i] = rail_down_n - skid_up_n - lift_n[i];
         }
-        f
+        Forces {
+            gap_m,
+            gap_rate_m_s,
+            lateral_offset_m: s.lateral_offset_m,
+            inv_law_gap: points.inv_gap,
+            current_a,
+            lift_n,
+            lateral_n,
+            down_force_n,
+            flux_density_t,
+            inductance_h: points.inductance_h,
+            inv_inductance_per_h,
+        }
     }
 
-    /// The voltage each amplifier puts on its coil, and each coil current's rate.
+    /// The voltage each amplifier puts on its coil, and each coil current's
+    /// rate, under the present step's [`CoilDrive`] (all lanes, selects only:
+    /// one straight vectorized pass).
     #[inline(always)]
-    fn coils(&self, f: &Forces) -> ([f64; MAGNETS], [f64; MAGNETS]) {
+    fn coils(&self, f: &Forces) -> ([f64; LANES], [f64; LANES]) {
         let m = &self.model;
-        let mut voltage = [0.0; MAGNETS];
-        let mut rate = [0.0; MAGNETS];
+        let d = &self.drive;
+        let mut voltage = [0.0; LANES];
+        let mut rate = [0.0; LANES];
         if self.config.drive == Drive::IdealCurrent {
             return (voltage, rate);
         }
-        for i in 0..MAGNETS {
+        let bus = m.bus_voltage_v;
+        for i in 0..LANES {
             let current = f.current_a[i];
-            voltage[i] = if self.inputs.amplifier_enabled[i] {
-                (m.amplifier_gain_v_per_a * (self.inputs.current_command_a[i] - current))
-                    .clamp(-m.bus_voltage_v, m.bus_voltage_v)
-            } else {
-                -m.bus_voltage_v * self.freewheel_sign[i]
-            };
+            let driven = (m.amplifier_gain_v_per_a * (d.command_a[i] - current))
+                .max(-bus)
+                .min(bus);
+            voltage[i] = if d.enabled[i] { driven } else { d.freewheel_v[i] };
             // Eq. 4.22 with the sign of ERRATA.md: L dI/dt = V - R I + L I z'/z.
-            rate[i] = if self.coil_open[i] {
-                0.0
-            } else {
-                (voltage[i] - m.coil_resistance_ohm * current) / f.inductance_h[i]
-                    + current * f.gap_rate_m_s[i] * f.inv_law_gap[i]
-            };
+            let r = (-m.coil_resistance_ohm).mul_add(current, voltage[i])
+                * f.inv_inductance_per_h[i]
+                + current * (f.gap_rate_m_s[i] * f.inv_law_gap[i]);
+            rate[i] = if d.open[i] { 0.0 } else { r };
         }
         (voltage, rate)
     }
@@ -542,7 +583,7 @@ impl Plant {
     #[inline(always)]
     fn derivative(&self, t: f64, x: &StateVec, f: &Forces) -> StateVec {
         let mut dx = self.mechanics(t, x, f);
-        dx[CURRENT..].copy_from_slice(&self.coils(f).1);
+        dx[CURRENT..].copy_from_slice(&self.coils(f).1[..MAGNETS]);
         dx
     }
 
@@ -555,18 +596,20 @@ impl Plant {
         let mass = m.mass_kg + d.payload_kg(t);
         // Generalized forces of the downward forces (heave, roll, pitch, modes),
         // magnet by magnet, all of them at once.
+        // Summed as a tree over the magnets (pairs, then the pairs' sums):
+        // half the dependency chain of a running sum.
+        let (wt, fd) = (&self.layout.down_weights, &f.down_force_n);
         let mut down = [0.0; GENERALIZED_DOWN];
-        down[0] = mass * m.gravity_m_s2;
-        let mut lateral_f = d.wind_force_n(t);
-        let mut yaw_t = 0.0;
-        for i in 0..MAGNETS {
-            let weights = &self.layout.down_weights[i];
-            for j in 0..GENERALIZED_DOWN {
-                down[j] += weights[j] * f.down_force_n[i];
-            }
-            lateral_f += f.lateral_n[i];
-            yaw_t += m.magnet_x_m[i] * f.lateral_n[i];
+        for j in 0..GENERALIZED_DOWN {
+            down[j] = (wt[0][j].mul_add(fd[0], wt[1][j] * fd[1])
+                + wt[2][j].mul_add(fd[2], wt[3][j] * fd[3]))
+                + wt[4][j].mul_add(fd[4], wt[5][j] * fd[5]);
         }
+        down[0] += mass * m.gravity_m_s2;
+        let (fl, x_m) = (&f.lateral_n, &m.magnet_x_m);
+        let lateral_f = ((fl[0] + fl[1]) + (fl[2] + fl[3])) + ((fl[4] + fl[5]) + d.wind_force_n(t));
+        let yaw_t = (x_m[0].mul_add(fl[0], x_m[1] * fl[1]) + x_m[2].mul_add(fl[2], x_m[3] * fl[3]))
+            + x_m[4].mul_add(fl[4], x_m[5] * fl[5]);
         let mut dx = [0.0; NX];
         dx[..NQ].copy_from_slice(&x[NQ..2 * NQ]);
         let (inv_mass, inv_inertia) = (1.0 / mass, &self.layout.inv_inertia);
@@ -585,7 +628,7 @@ impl Plant {
             let w = m.mode_omega_rad_s[k];
             let modal_f = down[3 + k];
             // Eq. 4.14 with modal damping: q'' + 2 zeta w q' + w^2 q = Psi^T F.
-            dx[NQ + 5 + k] = modal_f - 2.0 * zeta * w * x[NQ + 5 + k] - w * w * x[5 + k];
+            dx[NQ + 5 + k] = (-w * w).mul_add(x[5 + k], (-2.0 * zeta * w).mul_add(x[NQ + 5 + k], modal_f));
         }
         dx
     }
@@ -603,23 +646,32 @@ impl Plant {
         c
     }
 
+    /// The truth at the present state, written in place (it is read every
+    /// scan, so it is not built aside and copied).
     #[inline(always)]
     fn update_truth(&mut self) {
-        let f = self.forces_now;
-        let dx = self.mechanics_now;
-        let (voltage, _) = self.coils(&f);
-        let m = &self.model;
-        let mut truth = Truth {
-            time_s: self.t,
-            position: Self::coords(&self.x, 0),
-            velocity: Self::coords(&self.x, NQ),
-            acceleration: Self::coords(&dx, NQ),
-            magnets: [MagnetTruth::default(); MAGNETS],
-            rail_m: self.config.disturbances.rail_m(self.t).0,
-            wind_force_n: self.config.disturbances.wind_force_n(self.t),
-        };
+        let (voltage, _) = self.coils(&self.forces_now);
+        let dx = &self.mechanics_now;
+        // Each station's vertical acceleration (the output matrix of
+        // `stations_at` on the accelerations), all lanes at once.
+        let (l, a) = (&self.layout, &dx[NQ..2 * NQ]);
+        let mut accel_m_s2 = [0.0; LANES];
+        for i in 0..LANES {
+            let ms = &l.mode_shape;
+            accel_m_s2[i] = a[1].mul_add(l.y_m[i], (-a[2]).mul_add(l.x_m[i], a[0]))
+                + (ms[0][i].mul_add(a[5], ms[1][i] * a[6]) + ms[2][i].mul_add(a[7], ms[3][i] * a[8]));
+        }
+        let (f, m, d, t) = (&self.forces_now, &self.model, &self.config.disturbances, self.t);
+        let truth = &mut self.truth;
+        truth.time_s = t;
+        truth.position = Self::coords(&self.x, 0);
+        truth.velocity = Self::coords(&self.x, NQ);
+        truth.acceleration = Self::coords(dx, NQ);
+        truth.rail_m = d.rail_m(t).0;
+        truth.wind_force_n = d.wind_force_n(t);
         for i in 0..MAGNETS {
             let on_rail = f.gap_m[i] < 0.0;
+            let was_on_rail = truth.magnets[i].on_rail;
             truth.magnets[i] = MagnetTruth {
                 gap_m: f.gap_m[i],
                 gap_rate_m_s: f.gap_rate_m_s[i],
@@ -630,16 +682,15 @@ impl Plant {
                 flux_density_t: f.flux_density_t[i],
                 coil_voltage_v: voltage[i],
                 inductance_h: f.inductance_h[i],
-                accel_m_s2: m.gap_m(i, &truth.acceleration),
+                accel_m_s2: accel_m_s2[i],
                 on_skid: f.gap_m[i] > m.resting_gap_m,
                 on_rail,
             };
-            if on_rail && !self.truth.magnets[i].on_rail {
+            if on_rail && !was_on_rail {
                 self.contacts.rail_contacts[i] += 1;
-                self.contacts.first_rail_contact_s.get_or_insert(self.t);
+                self.contacts.first_rail_contact_s.get_or_insert(t);
             }
         }
-        self.truth = truth;
     }
 }
 
@@ -651,20 +702,22 @@ pub(crate) trait HotPath {
     fn run(self) -> Self::Output;
 }
 
-/// Runs `work` compiled for AVX2 (four f64 per instruction) when the CPU has
-/// it, else as built. AVX2 brings the same IEEE operations in the same order
-/// (Rust never fuses a multiply and an add, nor reorders a sum, by itself), so
+/// Runs `work` compiled for AVX2 and FMA (four f64 per instruction, a
+/// multiply-add in one) when the CPU has them, else as built. Both bring the
+/// same IEEE operations in the same order: Rust never fuses a multiply and
+/// an add nor reorders a sum by itself, and the hot path's `mul_add`s round
+/// once either way (the FMA instruction, or libm's exact `fma` as built). So
 /// both give the same bits; `avx2_and_portable_steps_agree_bit_for_bit` holds
 /// the plant to that.
 #[inline(always)]
 pub(crate) fn vectorized<W: HotPath>(work: W) -> W::Output {
     #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        #[target_feature(enable = "avx2")]
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        #[target_feature(enable = "avx2,fma")]
         unsafe fn with_avx2<W: HotPath>(work: W) -> W::Output {
             work.run()
         }
-        // SAFETY: the CPU has AVX2, checked on the line above.
+        // SAFETY: the CPU has AVX2 and FMA, checked on the line above.
         return unsafe { with_avx2(work) };
     }
     work.run()
@@ -681,6 +734,18 @@ impl HotPath for Advance<'_> {
     }
 }
 
+/// What each amplifier does over one step, padded to [`LANES`] (the extra
+/// lanes carry no current and no command).
+#[derive(Debug, Clone, Copy, Default)]
+struct CoilDrive {
+    command_a: [f64; LANES],
+    enabled: [bool; LANES],
+    /// Open coil circuits (fault injection): no current changes.
+    open: [bool; LANES],
+    /// The voltage a disabled amplifier's freewheeling coil sees.
+    freewheel_v: [f64; LANES],
+}
+
 /// Every magnet's place in the state: see [`Plant::stations_at`].
 #[derive(Debug, Clone, Copy, Default)]
 struct Stations {
@@ -695,7 +760,7 @@ struct Stations {
 fn axpy(x: &StateVec, a: f64, k: &StateVec) -> StateVec {
     let mut out = [0.0; NX];
     for j in 0..NX {
-        out[j] = x[j] + a * k[j];
+        out[j] = a.mul_add(k[j], x[j]);
     }
     out
 }

@@ -56,9 +56,10 @@ impl SensorCurve {
         }
     }
 
+    #[inline(always)]
     pub fn volts(&self, si: f64) -> f64 {
         let [c0, c1, c2, c3] = self.coefficients_v;
-        c0 + si * (c1 + si * (c2 + si * c3))
+        si.mul_add(si.mul_add(si.mul_add(c3, c2), c1), c0)
     }
 
     /// dV/dq at q = 0 (for scaling noise from SI to volts).
@@ -276,7 +277,7 @@ impl SensorChain {
         for c in 0..CHANNELS {
             volts[c] = self
                 .adc
-                .quantize(volts[c] + self.set.noise_rms_v[c] * noise[c]);
+                .quantize(self.set.noise_rms_v[c].mul_add(noise[c], volts[c]));
         }
         volts
     }
