@@ -526,12 +526,16 @@ fn gap_flux_disagree_on_a_slowly_drifting_gap_sensor_lands_on_the_other_five() {
     // (Eq. 2.55): the 2 mm limit is reached 0.2 s after the onset (within
     // 5 ms: Hall noise), the trip follows its 10 ms debounce, and magnet 2
     // is de-energized for the landing (its reading is not to be trusted).
+    // The same drift passes gap_mode_residual's limit first (its own test):
+    // here that check only warns, so this test proves the flux check on
+    // its own, as it stands where the residual is off (four magnets).
     let r = trips(Case {
         onset: Onset::After {
             reach_s: 0.2,
             tolerance_s: 0.005,
         },
         lost: Some(2),
+        config: Some(|c| c.interlocks.gap_mode_residual.reaction = Reaction::Warn),
         ..Case::new(
             Fault::GapFluxDisagree,
             Some(InjectedFault::SensorDrift {
@@ -639,6 +643,206 @@ fn logger_failure_with_reaction_warn_runs_on() {
     let (safety, contacts) = r.sim.expect("the bench");
     assert!(safety.max_touchdown_speed_m_s() < LAND_TOUCHDOWN_MAX_M_S);
     assert_eq!(contacts.rail_contacts, [0; 6]);
+}
+
+/// The simulated bench and the loop's setup (its gap-mode residual, its
+/// limits) for `procedure`, seed 7, as `maglevd run` builds them.
+fn prepared_loop(procedure: &str) -> (maglev_sim::SimDaq, maglevd::rt::LoopSetup) {
+    let mut opts = RunOptions::new(procedure);
+    opts.seed = 7;
+    let prepared = maglevd::prepare(&opts).expect("prepare");
+    maglevd::run::build(&opts, &prepared).expect("build")
+}
+
+/// Whether the loop judges `gap_mode_residual` on this sample: every active
+/// reading valid, every active magnet's flux gap judged (its current at
+/// `gap_flux_min_current_a` or more).
+fn residual_judged(
+    s: &maglevd::sample::Sample,
+    limits: &maglevd::rt::InterlockLimits,
+    active: &[bool; 6],
+) -> bool {
+    (0..6).all(|i| {
+        !active[i]
+            || (s.magnet_valid[i]
+                && limits
+                    .flux_gap_error_m(s.gap_m[i], s.flux_density_t[i], s.current_a[i])
+                    .is_some_and(f64::is_finite))
+    })
+}
+
+/// The largest |gap_mode_residual| (m) of a healthy run of `procedure`
+/// (lockstep, seed 7, no log) per stage (preflight .. disarm) over the
+/// ticks the loop judges it, and the run's first fault.
+fn healthy_gap_mode_residual(procedure: &str) -> ([f64; 6], Fault) {
+    use std::sync::{Arc, Mutex};
+    let (mut daq, setup) = prepared_loop(procedure);
+    let (residual, limits, active) = (setup.estimator.residual, setup.limits, setup.active);
+    let worst = Arc::new(Mutex::new([0.0f64; 6]));
+    let seen = Arc::clone(&worst);
+    let report = maglevd::rt::run_loop_observed(&mut daq, setup, move |s, _| {
+        if residual_judged(s, &limits, &active) {
+            let stage = &mut seen.lock().unwrap()[s.stage.index().min(5)];
+            let r = residual.residuals(&s.gap_m, &s.setpoint_gap_m);
+            for r in r.into_iter().flatten() {
+                *stage = stage.max(r.abs());
+            }
+        }
+    });
+    let worst = *worst.lock().unwrap();
+    (worst, report.interlocks.first_fault)
+}
+
+#[test]
+fn gap_mode_residual_stays_well_below_its_limit_in_every_healthy_six_magnet_run() {
+    // Every shipped six-magnet procedure (lift and landing transients, the
+    // track's gap variation of case 4, the wind gust, the lateral release,
+    // the chirp, the payload step): the residual never comes near the limit.
+    // (The four-magnet ones have no residual; standard_procedures.rs runs them.)
+    let limit = config()
+        .interlocks
+        .gap_mode_residual
+        .limit
+        .expect("a limit");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/procedures");
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .expect("the procedures")
+        .map(|e| e.expect("an entry").path())
+        .filter_map(|p| Some(p.file_stem()?.to_str()?.to_string()))
+        .filter(|n| !n.starts_with("four"))
+        .collect();
+    names.sort();
+    assert!(names.len() >= 15, "{names:?}");
+    let mut overall = 0.0f64;
+    for n in &names {
+        let (worst, first_fault) = healthy_gap_mode_residual(n);
+        println!(
+            "gap_mode_residual, healthy {n}: max |r| by stage (lift, hold, land, disarm) {:.3?} mm, first fault {}",
+            worst[2..].iter().map(|r| r * 1e3).collect::<Vec<_>>(),
+            first_fault.name()
+        );
+        assert_ne!(first_fault, Fault::GapModeResidual, "{n}");
+        overall = overall.max(worst.iter().fold(0.0, |a, b| a.max(*b)));
+    }
+    println!(
+        "gap_mode_residual: healthy max {:.3} mm, limit {:.3} mm",
+        overall * 1e3,
+        limit * 1e3
+    );
+    assert!(
+        overall < 0.6 * limit,
+        "healthy max {overall} m against the limit {limit} m"
+    );
+}
+
+/// The first logged tick after the injection at which a gap-mode residual
+/// passed the limit (the residual of the six magnets, whatever the controller).
+fn residual_crossing_s(r: &RunReport) -> f64 {
+    let limit = config()
+        .interlocks
+        .gap_mode_residual
+        .limit
+        .expect("a limit");
+    let (_, setup) = prepared_loop(&six());
+    let (residual, limits, active) = (setup.estimator.residual, setup.limits, setup.active);
+    logged_samples(r)
+        .iter()
+        .filter(|s| s.time_s >= AT_S && residual_judged(s, &limits, &active))
+        .find(|s| {
+            residual
+                .residuals(&s.gap_m, &s.setpoint_gap_m)
+                .iter()
+                .flatten()
+                .any(|r| r.abs() > limit)
+        })
+        .map(|s| s.time_s)
+        .expect("a residual passed the limit")
+}
+
+/// Runs a `gap_mode_residual` case that indicts `magnet`, checks the trip,
+/// and returns the named magnet's logged reading at the trip and the
+/// residual of the fault's value (m): the prediction is their difference.
+fn residual_trip(case: Case, magnet: usize) -> (f64, f64) {
+    let ran = run_case(&case);
+    let il = ran.r.loop_report.interlocks;
+    let at = logged_samples(&ran.r)
+        .into_iter()
+        .find(|s| s.tick == il.first_fault_tick)
+        .expect("the trip's sample");
+    check_trip(&case, ran);
+    assert_eq!(il.first_fault_magnet as usize, magnet, "the magnet named");
+    let (measured, residual) = (at.gap_m[magnet - 1], il.first_fault_value);
+    println!(
+        "gap_mode_residual: magnet {magnet} read {:.3} mm, the other gaps' modes predict {:.3} mm, residual {:.3} mm",
+        measured * 1e3,
+        (measured - residual) * 1e3,
+        residual * 1e3
+    );
+    (measured, residual)
+}
+
+/// Gap sensor `index` drifting up at 4 V/s (10 mm/s) from AT_S, the fault
+/// of gap_flux_disagree's test.
+fn slow_gap_drift(index: usize) -> Option<InjectedFault> {
+    Some(InjectedFault::SensorDrift {
+        sensor: SensorKind::Gap,
+        index,
+        v_per_s: 4.0,
+    })
+}
+
+#[test]
+fn gap_mode_residual_on_a_slowly_drifting_gap_sensor_lands_on_the_other_five() {
+    // Gap sensor 2 (front right) drifts up at 10 mm/s. Its controller
+    // holds the reading, so the bogie bends (it follows only in part) and
+    // the right rail's gaps stop lying on a line: the residual passes 1 mm
+    // about 0.1 s after the injection, half way to gap_flux_disagree's
+    // 2 mm. The residuals of magnets 2 and 6 are equal (one bias, one
+    // curvature per rail); the reading that moved against its flux density
+    // names magnet 2, which is de-energized for the landing.
+    let (_, residual) = residual_trip(
+        Case {
+            onset: Onset::From(residual_crossing_s),
+            lost: Some(2),
+            ..Case::new(Fault::GapModeResidual, slow_gap_drift(2))
+        },
+        2,
+    );
+    let limit = config()
+        .interlocks
+        .gap_mode_residual
+        .limit
+        .expect("a limit");
+    assert!(residual > limit && residual < 1.5 * limit, "{residual} m");
+}
+
+#[test]
+fn gap_mode_residual_on_a_drifting_middle_gap_sensor_under_the_centralized_controller_lands() {
+    // Gap sensor 3 (middle left) drifts up at 10 mm/s under six-centralized,
+    // which follows the gaps' modes and leaves their residual in the
+    // readings. A middle magnet's bias b shows as -2b at both ends of its
+    // rail: the ends pass the 1 mm limit at b ~ 0.5 mm, and magnet 3 is
+    // named by its reading's move against its flux density (its flux gap
+    // error sits at -1.2 mm in a healthy hold, the ends' at -0.3 mm: the
+    // error itself would name an end magnet). Its own residual is ~b.
+    let (_, residual) = residual_trip(
+        Case {
+            onset: Onset::From(residual_crossing_s),
+            lost: Some(3),
+            procedure: |_| "six-centralized".into(),
+            ..Case::new(Fault::GapModeResidual, slow_gap_drift(3))
+        },
+        3,
+    );
+    let limit = config()
+        .interlocks
+        .gap_mode_residual
+        .limit
+        .expect("a limit");
+    assert!(
+        residual > 0.4 * limit && residual < 0.75 * limit,
+        "{residual} m"
+    );
 }
 
 /// The config's interlock table, SAFETY.md's table and this file agree:

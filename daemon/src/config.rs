@@ -112,6 +112,9 @@ pub struct InterlocksConfig {
     pub coil_thermal: InterlockSpec,
     pub flux_over_limit: InterlockSpec,
     pub gap_flux_disagree: InterlockSpec,
+    /// A gap against what the other gaps' modes predict (six magnets only;
+    /// judged while levitating, at `gap_flux_min_current_a` or more).
+    pub gap_mode_residual: InterlockSpec,
     pub wakeup_latency: InterlockSpec,
     pub logger_failure: InterlockSpec,
 }
@@ -137,6 +140,7 @@ impl Default for InterlocksConfig {
             coil_thermal: InterlockSpec::new(None, 0.0, Land, 0.0002),
             flux_over_limit: InterlockSpec::new(Some(0.9), 0.0, Land, 0.0002),
             gap_flux_disagree: InterlockSpec::new(Some(0.002), 0.01, Land, 0.02),
+            gap_mode_residual: InterlockSpec::new(Some(0.001), 0.005, Land, 0.015),
             wakeup_latency: InterlockSpec::new(Some(0.002), 0.0, Warn, 0.0002),
             logger_failure: InterlockSpec::new(None, 0.0, Land, 1.64),
         }
@@ -145,7 +149,7 @@ impl Default for InterlocksConfig {
 
 impl InterlocksConfig {
     /// Every entry with its fault, in table order.
-    pub fn entries(&self) -> [(Fault, &InterlockSpec); 16] {
+    pub fn entries(&self) -> [(Fault, &InterlockSpec); 17] {
         [
             (Fault::GapBelowMinSafe, &self.gap_below_min_safe),
             (Fault::GapAboveMaxSafe, &self.gap_above_max_safe),
@@ -161,6 +165,7 @@ impl InterlocksConfig {
             (Fault::CoilThermal, &self.coil_thermal),
             (Fault::FluxOverLimit, &self.flux_over_limit),
             (Fault::GapFluxDisagree, &self.gap_flux_disagree),
+            (Fault::GapModeResidual, &self.gap_mode_residual),
             (Fault::WakeupLatency, &self.wakeup_latency),
             (Fault::LoggerFailure, &self.logger_failure),
         ]
@@ -451,6 +456,18 @@ mod tests {
             .to_string();
         assert!(
             e.contains("interlocks.flux_over_limit.limit") && e.contains("1.6"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_gap_mode_residual_limit_at_or_below_zero_is_refused_naming_the_field() {
+        let file = Path::new("maglevd.toml");
+        let mut c = Config::default();
+        c.interlocks.gap_mode_residual.limit = Some(0.0);
+        let e = c.validate(file).unwrap_err().to_string();
+        assert!(
+            e.contains("maglevd.toml") && e.contains("interlocks.gap_mode_residual.limit"),
             "{e}"
         );
     }

@@ -102,10 +102,14 @@ pub enum Fault {
     WakeupLatency = 20,
     /// The logger thread could not write the log (disk full, write error).
     LoggerFailure = 21,
+    /// An active magnet's gap reading against the gap the other active
+    /// gaps predict through the gap modes (leave-one-out least squares,
+    /// `rt::GapModeResidual`) by more than the limit.
+    GapModeResidual = 22,
 }
 
 impl Fault {
-    pub const ALL: [Fault; 21] = [
+    pub const ALL: [Fault; 22] = [
         Fault::GapBelowMinSafe,
         Fault::GapAboveMaxSafe,
         Fault::SensorInvalid,
@@ -127,10 +131,11 @@ impl Fault {
         Fault::GapFluxDisagree,
         Fault::WakeupLatency,
         Fault::LoggerFailure,
+        Fault::GapModeResidual,
     ];
 
     /// One slot per discriminant (`Fault as usize`), for the loop's tables.
-    pub const SLOTS: usize = 22;
+    pub const SLOTS: usize = 23;
 
     pub fn name(self) -> &'static str {
         match self {
@@ -156,6 +161,7 @@ impl Fault {
             Self::GapFluxDisagree => "gap_flux_disagree",
             Self::WakeupLatency => "wakeup_latency",
             Self::LoggerFailure => "logger_failure",
+            Self::GapModeResidual => "gap_mode_residual",
         }
     }
 
@@ -177,6 +183,7 @@ impl Fault {
             | Self::SensorStuck
             | Self::FluxOverLimit
             | Self::GapFluxDisagree
+            | Self::GapModeResidual
             | Self::WakeupLatency
             | Self::LoggerFailure => Reaction::Land,
             Self::EStop
@@ -188,12 +195,15 @@ impl Fault {
     }
 
     /// Whether the fault indicts the magnet's own gap measurement while the
-    /// magnet carries current: a reading beyond the skids' travel, or one the
-    /// flux density contradicts. Its controller would then pull the magnet
+    /// magnet carries current: a reading beyond the skids' travel, one the
+    /// flux density contradicts, or one the other gaps contradict. Its controller would then pull the magnet
     /// towards the rail chasing a wrong reading, so the landing de-energizes
     /// that magnet and lands on the others.
     pub fn distrusts_gap_sensor(self) -> bool {
-        matches!(self, Self::GapAboveMaxSafe | Self::GapFluxDisagree)
+        matches!(
+            self,
+            Self::GapAboveMaxSafe | Self::GapFluxDisagree | Self::GapModeResidual
+        )
     }
 
     pub fn from_name(name: &str) -> Option<Fault> {

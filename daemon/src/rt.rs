@@ -64,6 +64,10 @@ pub struct InterlockLimits {
     /// judged only at a monitored current of at least `gap_flux_min_current_a`.
     pub gap_flux_disagree_m: f64,
     pub gap_flux_min_current_a: f64,
+    /// `gap_mode_residual`: the largest |gap reading - the gap the other
+    /// gaps' modes predict| (m), judged while every active magnet carries at
+    /// least `gap_flux_min_current_a` ([`GapModeResidual`]).
+    pub gap_mode_residual_m: f64,
     /// The magnets' laws, for the gap implied by B and I (Eq. 2.55).
     pub magnet: MagnetModel,
     /// `wakeup_latency`: the latest a tick may wake after its deadline (ns).
@@ -107,6 +111,7 @@ impl InterlockLimits {
             ),
             gap_flux_disagree_m: or(c.gap_flux_disagree.limit, 0.002),
             gap_flux_min_current_a: c.gap_flux_min_current_a,
+            gap_mode_residual_m: or(c.gap_mode_residual.limit, 0.001),
             magnet: MagnetModel::new(&params.magnet),
             wakeup_latency_ns: (or(c.wakeup_latency.limit, 0.002) * 1e9).round() as u64,
             disagree_a: or(c.current_disagree.limit, 4.0),
@@ -120,6 +125,22 @@ impl InterlockLimits {
             inductance_slow_h: params.magnet.coil_inductance_h * params.gap.nominal_m
                 / params.gap.min_safe_m,
         }
+    }
+
+    /// The gap reading minus the gap the flux density implies at this
+    /// current (Eq. 2.55 inverted, `MagnetModel::gap_from_flux_m`), judged
+    /// only at `gap_flux_min_current_a` or more (None below). No positive
+    /// gap explains a B at or below the fringing term: the estimate is then
+    /// taken as infinitely far.
+    #[inline]
+    pub fn flux_gap_error_m(&self, gap_m: f64, flux_density_t: f64, current_a: f64) -> Option<f64> {
+        (current_a.abs() >= self.gap_flux_min_current_a).then(|| {
+            let from_flux = self
+                .magnet
+                .gap_from_flux_m(flux_density_t.abs(), current_a.abs())
+                .unwrap_or(f64::INFINITY);
+            gap_m - from_flux
+        })
     }
 
     /// One tick of the current loop's model: the current an amplifier
@@ -229,10 +250,12 @@ pub fn apply_realtime(rt: &RealtimeConfig) -> Vec<String> {
 /// The modal estimator: heave, roll, pitch, twist from the active gaps and
 /// lateral, yaw from the two lasers, by the least-squares inverse of the
 /// geometry's sensitivities (T1 of Eq. 4.26 over all six modes), with
-/// filtered rates. Built once; `update` is a fixed 6 x 8 product.
+/// filtered rates. Built once; `update` is a fixed 6 x 8 product. It also
+/// carries each gap's residual against the gap modes ([`GapModeResidual`]).
 #[derive(Debug, Clone)]
 pub struct Estimator {
     t1: [[f64; MAGNETS + LATERALS]; 6],
+    pub residual: GapModeResidual,
     inputs: [f64; MAGNETS + LATERALS],
     pub modes: [f64; 6],
     pub rates: [f64; 6],
@@ -260,6 +283,7 @@ impl Estimator {
         }
         Ok(Self {
             t1,
+            residual: GapModeResidual::new(geometry)?,
             inputs: [0.0; MAGNETS + LATERALS],
             modes: [0.0; 6],
             rates: [0.0; 6],
@@ -293,6 +317,244 @@ impl Estimator {
             self.modes[r] = v;
         }
         self.started = true;
+    }
+}
+
+/// `gap_mode_residual` (issue 5): each active gap against the gap the other
+/// active gaps predict through the gap modes, the modes with a gap
+/// sensitivity (heave, roll, pitch, twist; `Geometry::gap_sensitivity`).
+///
+/// With `A` the active gaps' sensitivities to those modes and `H = A A^+`
+/// the least-squares fit's hat matrix, the fit's residual is `e = (I - H) g`
+/// and the leave-one-out residual of magnet i (the modes fitted to the
+/// other gaps, gap i predicted from them) is `r_i = e_i / (1 - h_ii)`
+/// (Sherman-Morrison on the normal equations: the PRESS residual). So
+/// `r_i = sum_k w_ik g_k` with the fixed row `w_ik = (delta_ik - h_ik) /
+/// (1 - h_ii)`, built here once; the loop does a six-term dot product. A
+/// rigid displacement `g = A q` gives `r = 0`; a bias `b` on gap j alone
+/// gives `r_j = b` exactly.
+///
+/// Redundancy: six gaps for four modes leave two degrees, one per rail (per
+/// rail the four modes are an offset and a slope, so the residual is each
+/// rail's curvature `g_front - 2 g_middle + g_rear`). Within a rail a bias
+/// is detected but not isolated: leaving out any one of its three gaps, the
+/// other two fit a line exactly, and a bias `b` on an end gap gives `r = b`
+/// at both ends (`-b/2` in the middle), one on the middle gap `-2b` at the
+/// ends; normalized by `sqrt(1 - h_ii)` the three tie. The flux density
+/// isolates ([`GapModeResidual::judge`], [`FluxGapChange`]). An end sensor
+/// thus trips at a bias of the limit, a middle one at half of it. The
+/// four-magnet set (1, 2, 5, 6)
+/// has four gaps for four modes: no redundancy, `h_ii = 1`, no residual is
+/// formed and the check is off. A magnet without which the other gaps
+/// cannot fit the modes (`1 - h_ii` below 1e-9) has no prediction either.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GapModeResidual {
+    /// Per magnet: the weights of its leave-one-out residual over the six
+    /// gaps (zero for inactive magnets), or None where none is formed.
+    pub weights: [Option<[f64; MAGNETS]>; MAGNETS],
+}
+
+impl GapModeResidual {
+    /// The smallest `1 - h_ii` for which a magnet's gap is predicted.
+    const MIN_REDUNDANCY: f64 = 1e-9;
+
+    pub fn new(geometry: &Geometry) -> Result<Self, String> {
+        let active: Vec<usize> = geometry.active_indices().collect();
+        let modes: Vec<Mode> = Mode::ALL
+            .into_iter()
+            .filter(|&m| {
+                active
+                    .iter()
+                    .any(|&i| geometry.gap_sensitivity(m, i) != 0.0)
+            })
+            .collect();
+        let n = active.len();
+        let a = geometry.observation(&modes).rows(0, n).into_owned();
+        let hat = &a
+            * a.clone()
+                .pseudo_inverse(1e-12)
+                .map_err(|e| format!("the gap modes' fit cannot be formed: {e}"))?;
+        let mut weights = [None; MAGNETS];
+        for (r, &i) in active.iter().enumerate() {
+            let redundancy = 1.0 - hat[(r, r)];
+            if redundancy < Self::MIN_REDUNDANCY {
+                continue;
+            }
+            let mut w = [0.0; MAGNETS];
+            for (c, &k) in active.iter().enumerate() {
+                let identity = if c == r { 1.0 } else { 0.0 };
+                w[k] = (identity - hat[(r, c)]) / redundancy;
+            }
+            weights[i] = Some(w);
+        }
+        Ok(Self { weights })
+    }
+
+    /// Whether any residual is formed (not for four magnets).
+    pub fn formed(&self) -> bool {
+        self.weights.iter().any(Option::is_some)
+    }
+
+    /// Magnet i's leave-one-out residual of `gap_m` (m), if formed.
+    #[inline]
+    pub fn residual(&self, i: usize, gap_m: &[f64; MAGNETS]) -> Option<f64> {
+        // Only the active gaps: an inactive magnet's reading may be NaN.
+        self.weights[i].map(|w| {
+            w.iter()
+                .zip(gap_m)
+                .filter(|(w, _)| **w != 0.0)
+                .map(|(w, g)| w * g)
+                .sum()
+        })
+    }
+
+    /// Whether magnet k's gap enters magnet i's residual: the magnets a
+    /// bias could be on when i's residual is off.
+    #[inline]
+    pub fn shares(&self, i: usize, k: usize) -> bool {
+        self.weights[i].is_some_and(|w| w[k].abs() > Self::MIN_REDUNDANCY)
+    }
+
+    /// One tick's judgement of the residuals ([`GapModeResidual::residuals`]):
+    /// None within `limit_m`; else the magnet whose reading is indicted
+    /// (0-based) and its residual (m). The residuals cannot tell which of
+    /// the magnets sharing the largest one is biased (see the type's doc):
+    /// of those, the one whose reading has moved most against the gap its
+    /// flux density implies is (`flux_gap_change_m`, [`FluxGapChange`]);
+    /// the largest residual's own where none has a change.
+    #[inline]
+    pub fn judge(
+        &self,
+        residual_m: &[Option<f64>; MAGNETS],
+        flux_gap_change_m: &[f64; MAGNETS],
+        limit_m: f64,
+    ) -> Option<(usize, f64)> {
+        // (magnet, |residual|); none yet while the magnet is MAGNETS.
+        let mut worst = (MAGNETS, limit_m);
+        for (i, r) in residual_m.iter().enumerate() {
+            if let Some(r) = r {
+                if r.abs() > worst.1 {
+                    worst = (i, r.abs());
+                }
+            }
+        }
+        let worst = worst.0;
+        if worst == MAGNETS {
+            return None;
+        }
+        let mut suspect = worst;
+        for k in 0..MAGNETS {
+            let change = flux_gap_change_m[k].abs();
+            if self.shares(worst, k)
+                && (change > flux_gap_change_m[suspect].abs()
+                    || (change.is_finite() && flux_gap_change_m[suspect].is_nan()))
+            {
+                suspect = k;
+            }
+        }
+        residual_m[suspect].map(|r| (suspect, r))
+    }
+
+    /// Each magnet's residual as judged (m), None where none is formed.
+    ///
+    /// The bogie may bend as commanded (decentralized controllers follow
+    /// each magnet's setpoint, `set_gap` may give one magnet its own) or
+    /// stay rigid (the centralized ones follow the setpoints' modes): the
+    /// healthy residual is then that of the gap errors `g - sp` or that of
+    /// the gaps, and each magnet's residual is the smaller of the two (they
+    /// are the same for setpoints common to all magnets, as every
+    /// procedure's are).
+    #[inline]
+    pub fn residuals(
+        &self,
+        gap_m: &[f64; MAGNETS],
+        setpoint_m: &[f64; MAGNETS],
+    ) -> [Option<f64>; MAGNETS] {
+        let mut error_m = [0.0; MAGNETS];
+        for ((e, g), sp) in error_m.iter_mut().zip(gap_m).zip(setpoint_m) {
+            *e = g - sp;
+        }
+        let mut residual_m = [None; MAGNETS];
+        for (i, r) in residual_m.iter_mut().enumerate() {
+            if let (Some(of_gaps), Some(of_errors)) =
+                (self.residual(i, gap_m), self.residual(i, &error_m))
+            {
+                *r = Some(if of_gaps.abs() <= of_errors.abs() {
+                    of_gaps
+                } else {
+                    of_errors
+                });
+            }
+        }
+        residual_m
+    }
+}
+
+/// How far each magnet's flux gap error (its gap reading minus the gap
+/// its flux density and current imply, Eq. 2.55 inverted) has moved since
+/// the gaps last agreed with their modes: `gap_mode_residual`'s isolation.
+/// A biased reading moves against its flux by the bias; a healthy one
+/// follows its true gap, as its flux does, whatever the bias does to the
+/// bogie. The change, not the error itself: the healthy error has static
+/// offsets of its own (up to -1.2 mm on the staggered middle magnets, for
+/// which Eq. 2.55 at y = 0 is off), larger than the bias at the limit.
+/// Per magnet a low-pass of the error (`filter_s`, against Hall noise) and
+/// a slower one of that (`baseline_s`), updated only while the gaps agree;
+/// both restart where the error is not judged.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FluxGapChange {
+    filtered_m: [f64; MAGNETS],
+    baseline_m: [f64; MAGNETS],
+    filter_alpha: f64,
+    baseline_alpha: f64,
+}
+
+impl FluxGapChange {
+    pub fn new(dt_s: f64, filter_s: f64, baseline_s: f64) -> Self {
+        Self {
+            filtered_m: [f64::NAN; MAGNETS],
+            baseline_m: [f64::NAN; MAGNETS],
+            filter_alpha: 1.0 - (-dt_s / filter_s).exp(),
+            baseline_alpha: 1.0 - (-dt_s / baseline_s).exp(),
+        }
+    }
+
+    /// One tick: each magnet's flux gap error (NaN where not judged), and
+    /// whether the gaps agree with their modes (the baseline follows).
+    #[inline]
+    pub fn update(&mut self, flux_gap_error_m: &[f64; MAGNETS], gaps_agree: bool) {
+        let each = flux_gap_error_m
+            .iter()
+            .zip(&mut self.filtered_m)
+            .zip(&mut self.baseline_m);
+        for ((&e, f), b) in each {
+            if !e.is_finite() {
+                (*f, *b) = (f64::NAN, f64::NAN);
+                continue;
+            }
+            *f = if f.is_nan() {
+                e
+            } else {
+                *f + self.filter_alpha * (e - *f)
+            };
+            if gaps_agree {
+                *b = if b.is_nan() {
+                    *f
+                } else {
+                    *b + self.baseline_alpha * (*f - *b)
+                };
+            }
+        }
+    }
+
+    /// Per magnet: the filtered error minus its baseline (m), NaN where none.
+    #[inline]
+    pub fn change_m(&self) -> [f64; MAGNETS] {
+        let mut c = [0.0; MAGNETS];
+        for ((c, f), b) in c.iter_mut().zip(&self.filtered_m).zip(&self.baseline_m) {
+            *c = f - b;
+        }
+        c
     }
 }
 
@@ -1120,6 +1382,9 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
     let mut interlocks = Interlocks::with_reactions(limits.reactions);
     let mut debounce = Debounce::new(limits.debounce_ticks);
     let mut thermal = CoilThermal::new(dt, limits.thermal_time_constant_s);
+    // 5 ms against Hall noise; the baseline over 1 s, far slower than a
+    // bias reaching the limit.
+    let mut flux_gap_change = FluxGapChange::new(dt, 0.005, 1.0);
     let mut acknowledged = false;
     let mut ack_request = setup.acknowledge_on_start;
     let mut software_estop = false;
@@ -1209,6 +1474,8 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         };
         thermal.update(&m.current_a);
         let cont2 = limits.continuous_current_a * limits.continuous_current_a;
+        // Per magnet: the gap reading minus the gap from B and I, where judged.
+        let mut flux_gap_error_m = [f64::NAN; MAGNETS];
         for i in 0..MAGNETS {
             if !active[i] {
                 continue;
@@ -1227,16 +1494,8 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
                 if b.abs() > limits.flux_max_t {
                     raise(&mut faults, Fault::FluxOverLimit, i + 1, b);
                 }
-                // The gap the flux density implies at this current (Eq. 2.55
-                // inverted) against the eddy-current sensor's. No positive
-                // gap explains a B at or below the fringing term: the
-                // estimate is then taken as infinitely far.
-                if c.abs() >= limits.gap_flux_min_current_a {
-                    let from_flux = limits
-                        .magnet
-                        .gap_from_flux_m(b.abs(), c.abs())
-                        .unwrap_or(f64::INFINITY);
-                    let d = m.gap_m[i] - from_flux;
+                if let Some(d) = limits.flux_gap_error_m(m.gap_m[i], b, c) {
+                    flux_gap_error_m[i] = d;
                     if d.abs() > limits.gap_flux_disagree_m {
                         raise(&mut faults, Fault::GapFluxDisagree, i + 1, d);
                     }
@@ -1285,6 +1544,26 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
             } else if c.is_finite() {
                 expected_fast_a[i] = c;
                 expected_slow_a[i] = c;
+            }
+        }
+        // The gaps against their modes, while levitating: every active
+        // reading valid (an invalid one is sensor_invalid's) and every
+        // active magnet carrying current (its flux gap judged).
+        let residual = &setup.estimator.residual;
+        let residual_m = residual.residuals(&m.gap_m, &seq.sp.gap_m);
+        let gaps_agree = residual_m
+            .iter()
+            .flatten()
+            .all(|r| r.abs() <= 0.5 * limits.gap_mode_residual_m);
+        flux_gap_change.update(&flux_gap_error_m, gaps_agree);
+        let levitating = (0..MAGNETS).all(|i| !active[i] || flux_gap_error_m[i].is_finite());
+        if levitating {
+            if let Some((i, r)) = residual.judge(
+                &residual_m,
+                &flux_gap_change.change_m(),
+                limits.gap_mode_residual_m,
+            ) {
+                raise(&mut faults, Fault::GapModeResidual, i + 1, r);
             }
         }
         for l in 0..LATERALS {
@@ -1665,6 +1944,157 @@ pub fn run_loop_observed<D: Daq>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn geometry(ids: &[usize]) -> Geometry {
+        let params = BogieParams::odu_bogie().expect("the parameter file");
+        Geometry::new(&params, ids, false).expect("the geometry")
+    }
+
+    const SIX: [usize; 6] = [1, 2, 3, 4, 5, 6];
+    const GAP_MODES: [Mode; 4] = [Mode::Heave, Mode::Roll, Mode::Pitch, Mode::Twist];
+
+    /// 10 mm plus any combination of the gap modes.
+    fn rigid_gaps(g: &Geometry, q: [f64; 4]) -> [f64; MAGNETS] {
+        let mut gap_m = [0.01; MAGNETS];
+        for (i, gap) in gap_m.iter_mut().enumerate() {
+            for (mode, q) in GAP_MODES.iter().zip(q) {
+                *gap += g.gap_sensitivity(*mode, i) * q;
+            }
+        }
+        gap_m
+    }
+
+    #[test]
+    fn a_rigid_displacement_leaves_every_gap_mode_residual_at_zero() {
+        let g = geometry(&SIX);
+        let res = GapModeResidual::new(&g).unwrap();
+        assert!((0..MAGNETS).all(|i| res.weights[i].is_some()));
+        // Heave 2 mm, roll 3 mrad, pitch -1 mrad, twist 0.1 (1.2 mm at the corners).
+        for q in [
+            [0.002, 0.0, 0.0, 0.0],
+            [0.0, 0.003, -0.001, 0.1],
+            [-0.001, -0.002, 0.0015, -0.05],
+        ] {
+            let gaps = rigid_gaps(&g, q);
+            for i in 0..MAGNETS {
+                let r = res.residual(i, &gaps).unwrap();
+                assert!(r.abs() < 1e-12, "magnet {}: {r} m for {q:?}", i + 1);
+            }
+            let r = res.residuals(&gaps, &[0.01; MAGNETS]);
+            assert_eq!(res.judge(&r, &[0.0; MAGNETS], 1e-4), None);
+        }
+    }
+
+    #[test]
+    fn a_biased_gap_sensor_has_the_bias_as_its_residual_and_is_isolated_by_its_flux() {
+        let g = geometry(&SIX);
+        let res = GapModeResidual::new(&g).unwrap();
+        let b = 0.0012;
+        for j in 0..MAGNETS {
+            let mut gaps = rigid_gaps(&g, [0.001, 0.002, -0.001, 0.05]);
+            gaps[j] += b;
+            let r: Vec<f64> = (0..MAGNETS)
+                .map(|i| res.residual(i, &gaps).unwrap())
+                .collect();
+            assert!((r[j] - b).abs() < 1e-12, "magnet {}: {r:?}", j + 1);
+            // One rail's curvature: the other rail's residuals stay at zero;
+            // on this rail an end magnet's bias shows as b at both ends and
+            // -b/2 in the middle, a middle magnet's as -2b at the ends.
+            let middle = j / 2 == 1;
+            for i in 0..MAGNETS {
+                let want = if i % 2 != j % 2 {
+                    0.0
+                } else if i == j {
+                    b
+                } else if middle {
+                    -2.0 * b
+                } else if i / 2 == 1 {
+                    -b / 2.0
+                } else {
+                    b
+                };
+                assert!(
+                    (r[i] - want).abs() < 1e-12,
+                    "bias on {}, magnet {}: {r:?}",
+                    j + 1,
+                    i + 1
+                );
+            }
+            // The residuals alone cannot tell the rail's magnets apart; the
+            // reading that moved against its flux is the indicted one.
+            let mut flux_gap_change_m = [0.0001; MAGNETS];
+            flux_gap_change_m[j] = b;
+            let r = res.residuals(&gaps, &[0.01; MAGNETS]);
+            let (i, rj) = res.judge(&r, &flux_gap_change_m, 0.001).unwrap();
+            assert_eq!((i, (rj - b).abs() < 1e-12), (j, true), "bias on {}", j + 1);
+            assert_eq!(res.judge(&r, &flux_gap_change_m, 0.0025), None);
+            // Without a change to go by, the largest residual's magnet.
+            let (i, _) = res.judge(&r, &[f64::NAN; MAGNETS], 0.001).unwrap();
+            assert_eq!(
+                i % 2,
+                j % 2,
+                "bias on {}: magnet {} on the other rail",
+                j + 1,
+                i + 1
+            );
+        }
+    }
+
+    #[test]
+    fn a_commanded_bend_is_not_a_gap_mode_residual() {
+        // set_gap gives magnet 3 its own setpoint, 1.2 mm lower: followed
+        // (decentralized) or not (centralized), no residual.
+        let g = geometry(&SIX);
+        let res = GapModeResidual::new(&g).unwrap();
+        let mut sp = [0.01; MAGNETS];
+        sp[2] = 0.0112;
+        let flux = [0.0; MAGNETS];
+        assert_eq!(res.judge(&res.residuals(&sp, &sp), &flux, 0.001), None);
+        let rigid = res.residuals(&[0.01; MAGNETS], &sp);
+        assert_eq!(res.judge(&rigid, &flux, 0.001), None);
+    }
+
+    #[test]
+    fn four_magnets_have_no_redundancy_and_no_gap_mode_residual() {
+        let g = geometry(&[1, 2, 5, 6]);
+        let res = GapModeResidual::new(&g).unwrap();
+        assert!(!res.formed());
+        assert_eq!(res.weights, [None; MAGNETS]);
+        let mut gaps = [0.01; MAGNETS];
+        gaps[0] += 0.005;
+        let r = res.residuals(&gaps, &[0.01; MAGNETS]);
+        assert_eq!(r, [None; MAGNETS]);
+        assert_eq!(res.judge(&r, &[0.005, 0.0, 0.0, 0.0, 0.0, 0.0], 1e-6), None);
+    }
+
+    #[test]
+    fn the_flux_gap_change_follows_a_bias_and_not_a_static_offset() {
+        let dt = 1e-4;
+        let mut c = FluxGapChange::new(dt, 0.005, 1.0);
+        // Static offsets (a staggered middle magnet's -1.2 mm), the gaps agreeing.
+        let mut e = [0.0003, -0.0003, -0.0012, -0.0012, 0.0003, -0.0003];
+        for _ in 0..20_000 {
+            c.update(&e, true);
+        }
+        assert!(
+            c.change_m().iter().all(|d| d.abs() < 1e-9),
+            "{:?}",
+            c.change_m()
+        );
+        // A 1 mm bias on magnet 2 for 50 ms (ten filter constants), the gaps
+        // disagreeing: the baseline holds.
+        e[1] += 0.001;
+        for _ in 0..500 {
+            c.update(&e, false);
+        }
+        let d = c.change_m();
+        assert!((d[1] - 0.001).abs() < 1e-6, "{d:?}");
+        assert!(d.iter().enumerate().all(|(i, d)| i == 1 || d.abs() < 1e-9));
+        // Not judged (current below the limit): no change to go by.
+        e[3] = f64::NAN;
+        c.update(&e, false);
+        assert!(c.change_m()[3].is_nan());
+    }
 
     fn warning() -> EventKind {
         EventKind::Fault {
