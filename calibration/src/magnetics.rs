@@ -394,10 +394,8 @@ impl MagnetModel {
         let bracket = fringe.mul_add(0.5f64.mul_add(t.ln1p_w2, 1.0) - w_atan_w, 1.0);
         let bracket_centred = 1.0 + fringe;
         // Eq. 2.9, as printed: ln(1/z) with z in metres.
-        let eq2_9 = self.inductance_coeff
-            * self
-                .pole_width_m
-                .mul_add(t.inv_gap, -2.0 / PI * t.ln_gap);
+        let eq2_9 =
+            self.inductance_coeff * self.pole_width_m.mul_add(t.inv_gap, -2.0 / PI * t.ln_gap);
         MagnetPoint {
             inv_gap2: t.inv_gap * t.inv_gap,
             // rho of Eq. 2.20: 1 + 2z/(pi W) (1 - w atan w).

@@ -411,7 +411,11 @@ impl Plant {
         let mut d = CoilDrive::default();
         for i in 0..MAGNETS {
             let current = self.x[CURRENT + i];
-            let sign = if current == 0.0 { 0.0 } else { current.signum() };
+            let sign = if current == 0.0 {
+                0.0
+            } else {
+                current.signum()
+            };
             d.command_a[i] = self.inputs.current_command_a[i];
             d.enabled[i] = self.inputs.amplifier_enabled[i];
             d.open[i] = self.coil_open[i];
@@ -466,8 +470,8 @@ impl Plant {
         let ms = &l.mode_shape;
         for i in 0..LANES {
             let (xi, yi) = (l.x_m[i], l.y_m[i]);
-            let modal = ms[0][i].mul_add(x[5], ms[1][i] * x[6])
-                + ms[2][i].mul_add(x[7], ms[3][i] * x[8]);
+            let modal =
+                ms[0][i].mul_add(x[5], ms[1][i] * x[6]) + ms[2][i].mul_add(x[7], ms[3][i] * x[8]);
             let modal_rate = ms[0][i].mul_add(x[NQ + 5], ms[1][i] * x[NQ + 6])
                 + ms[2][i].mul_add(x[NQ + 7], ms[3][i] * x[NQ + 8]);
             s.gap_m[i] = x[1].mul_add(yi, (-x[2]).mul_add(xi, x[0] - rail_m)) + modal;
@@ -518,8 +522,10 @@ impl Plant {
             // Force goes as B^2 (Eq. 2.57): saturation lowers it by the factor squared.
             let force_factor = saturation[i] * saturation[i];
             lift_n[i] = mm.lift_at(&point, current) * force_factor;
-            lateral_n[i] = (-m.eddy_lateral_damping_n_s_per_m)
-                .mul_add(s.lateral_rate_m_s[i], mm.lateral_at(&point, current) * force_factor);
+            lateral_n[i] = (-m.eddy_lateral_damping_n_s_per_m).mul_add(
+                s.lateral_rate_m_s[i],
+                mm.lateral_at(&point, current) * force_factor,
+            );
             flux_density_t[i] = unsaturated_b[i] * saturation[i];
             // One-sided contacts: the skid pushes up past the resting gap,
             // the rail pushes down past zero; neither ever pulls.
@@ -569,7 +575,11 @@ impl Plant {
             let driven = (m.amplifier_gain_v_per_a * (d.command_a[i] - current))
                 .max(-bus)
                 .min(bus);
-            voltage[i] = if d.enabled[i] { driven } else { d.freewheel_v[i] };
+            voltage[i] = if d.enabled[i] {
+                driven
+            } else {
+                d.freewheel_v[i]
+            };
             // Eq. 4.22 with the sign of ERRATA.md: L dI/dt = V - R I + L I z'/z.
             let r = (-m.coil_resistance_ohm).mul_add(current, voltage[i])
                 * f.inv_inductance_per_h[i]
@@ -628,7 +638,8 @@ impl Plant {
             let w = m.mode_omega_rad_s[k];
             let modal_f = down[3 + k];
             // Eq. 4.14 with modal damping: q'' + 2 zeta w q' + w^2 q = Psi^T F.
-            dx[NQ + 5 + k] = (-w * w).mul_add(x[5 + k], (-2.0 * zeta * w).mul_add(x[NQ + 5 + k], modal_f));
+            dx[NQ + 5 + k] =
+                (-w * w).mul_add(x[5 + k], (-2.0 * zeta * w).mul_add(x[NQ + 5 + k], modal_f));
         }
         dx
     }
@@ -659,9 +670,15 @@ impl Plant {
         for i in 0..LANES {
             let ms = &l.mode_shape;
             accel_m_s2[i] = a[1].mul_add(l.y_m[i], (-a[2]).mul_add(l.x_m[i], a[0]))
-                + (ms[0][i].mul_add(a[5], ms[1][i] * a[6]) + ms[2][i].mul_add(a[7], ms[3][i] * a[8]));
+                + (ms[0][i].mul_add(a[5], ms[1][i] * a[6])
+                    + ms[2][i].mul_add(a[7], ms[3][i] * a[8]));
         }
-        let (f, m, d, t) = (&self.forces_now, &self.model, &self.config.disturbances, self.t);
+        let (f, m, d, t) = (
+            &self.forces_now,
+            &self.model,
+            &self.config.disturbances,
+            self.t,
+        );
         let truth = &mut self.truth;
         truth.time_s = t;
         truth.position = Self::coords(&self.x, 0);
