@@ -274,6 +274,10 @@ pub struct Contact {
     pub rail_stiffness_n_per_m: f64,
     pub rail_damping_n_s_per_m: f64,
     pub force_floor_gap_m: f64,
+    /// Coulomb coefficient of a skid sliding on the rail (lateral and yaw).
+    pub skid_friction_coefficient: f64,
+    /// The regularization's viscous slope below the Coulomb limit (N s/m per skid).
+    pub skid_friction_damping_n_s_per_m: f64,
 }
 
 /// How far (m) a magnet may sit from the station `half_base_m` / `half_track_m` name.
@@ -476,6 +480,14 @@ impl BogieParams {
         c.positive("contact.rail_stiffness_n_per_m", k.rail_stiffness_n_per_m);
         c.non_negative("contact.rail_damping_n_s_per_m", k.rail_damping_n_s_per_m);
         c.positive("contact.force_floor_gap_m", k.force_floor_gap_m);
+        c.non_negative(
+            "contact.skid_friction_coefficient",
+            k.skid_friction_coefficient,
+        );
+        c.positive(
+            "contact.skid_friction_damping_n_s_per_m",
+            k.skid_friction_damping_n_s_per_m,
+        );
         c.require(
             k.force_floor_gap_m < g.min_safe_m,
             "contact.force_floor_gap_m",

@@ -64,6 +64,8 @@ pub struct BogieModel {
     pub rail_stiffness_n_per_m: f64,
     pub rail_damping_n_s_per_m: f64,
     pub force_floor_gap_m: f64,
+    pub skid_friction_coefficient: f64,
+    pub skid_friction_damping_n_s_per_m: f64,
 }
 
 /// Errors in building the model from a (validated) parameter set.
@@ -133,6 +135,8 @@ impl BogieModel {
             rail_stiffness_n_per_m: p.contact.rail_stiffness_n_per_m,
             rail_damping_n_s_per_m: p.contact.rail_damping_n_s_per_m,
             force_floor_gap_m: p.contact.force_floor_gap_m,
+            skid_friction_coefficient: p.contact.skid_friction_coefficient,
+            skid_friction_damping_n_s_per_m: p.contact.skid_friction_damping_n_s_per_m,
         })
     }
 

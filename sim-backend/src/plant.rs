@@ -221,6 +221,8 @@ struct Forces {
     lift_n: [f64; LANES],
     /// Lateral force on the magnet plus eddy damping (N, +y).
     lateral_n: [f64; LANES],
+    /// The skid's sliding friction on the rail while it bears (N, +y).
+    skid_friction_n: [f64; LANES],
     /// Net downward force on the bogie at this station: contacts less lift.
     down_force_n: [f64; LANES],
     flux_density_t: [f64; LANES],
@@ -516,6 +518,7 @@ impl Plant {
         let mut lateral_n = [0.0; LANES];
         let mut flux_density_t = [0.0; LANES];
         let mut down_force_n = [0.0; LANES];
+        let mut skid_friction_n = [0.0; LANES];
         for i in 0..LANES {
             let point = points.get(i);
             let current = current_a[i];
@@ -541,6 +544,12 @@ impl Plant {
             };
             let rail_down_n = if gap < 0.0 { rail.max(0.0) } else { 0.0 };
             down_force_n[i] = rail_down_n - skid_up_n - lift_n[i];
+            // A bearing skid resists sliding across the rail: regularized
+            // Coulomb friction, viscous up to mu N (N its normal force).
+            let friction_limit_n = m.skid_friction_coefficient * skid_up_n;
+            skid_friction_n[i] = (-m.skid_friction_damping_n_s_per_m * s.lateral_rate_m_s[i])
+                .max(-friction_limit_n)
+                .min(friction_limit_n);
         }
         Forces {
             gap_m,
@@ -550,6 +559,7 @@ impl Plant {
             current_a,
             lift_n,
             lateral_n,
+            skid_friction_n,
             down_force_n,
             flux_density_t,
             inductance_h: points.inductance_h,
@@ -616,7 +626,12 @@ impl Plant {
                 + wt[4][j].mul_add(fd[4], wt[5][j] * fd[5]);
         }
         down[0] += mass * m.gravity_m_s2;
-        let (fl, x_m) = (&f.lateral_n, &m.magnet_x_m);
+        // The lateral forces at each station: the magnet's and its skid's.
+        let mut fl = [0.0; MAGNETS];
+        for (i, total) in fl.iter_mut().enumerate() {
+            *total = f.lateral_n[i] + f.skid_friction_n[i];
+        }
+        let x_m = &m.magnet_x_m;
         let lateral_f = ((fl[0] + fl[1]) + (fl[2] + fl[3])) + ((fl[4] + fl[5]) + d.wind_force_n(t));
         let yaw_t = (x_m[0].mul_add(fl[0], x_m[1] * fl[1]) + x_m[2].mul_add(fl[2], x_m[3] * fl[3]))
             + x_m[4].mul_add(fl[4], x_m[5] * fl[5]);

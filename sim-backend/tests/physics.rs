@@ -1,6 +1,6 @@
 //! The plant's physics, checked apart from any controller: equilibrium, the
 //! open-loop instability at its predicted rate, passive lateral guidance,
-//! free fall onto the skids, and rail contact.
+//! free fall onto the skids, the skids' sliding friction, and rail contact.
 
 use maglev_calibration::BogieParams;
 use maglev_sim::{
@@ -231,5 +231,66 @@ fn a_closing_gap_ends_in_reported_rail_contact_never_passing_through() {
     assert!(
         lowest_gap_m > -1e-3,
         "pole face went {lowest_gap_m} m into the rail"
+    );
+}
+
+/// A resting bogie pushed sideways by a steady force, from 0.5 s on.
+fn resting_bogie_pushed_sideways(p: &BogieParams, force_n: f64) -> Plant {
+    let model = BogieModel::new(p, StaggerLayout::Centred).expect("model");
+    let gust = maglev_calibration::params::WindGust {
+        amplitude_n: force_n,
+        start_s: 0.5,
+        end_s: 100.0,
+        shape: maglev_calibration::params::GustShape::OneMinusCosine,
+        rise_s: 0.01,
+    };
+    Plant::new(
+        model,
+        PlantConfig {
+            drive: Drive::Amplifier,
+            substeps: 1,
+            period_s: 1.0 / p.sensors.sample_rate_hz,
+            initial: InitialState::Resting,
+            disturbances: Disturbances {
+                wind_gust: Some(gust),
+                ..Disturbances::default()
+            },
+        },
+    )
+}
+
+#[test]
+fn skids_hold_the_resting_bogie_below_their_friction_limit_and_slide_above_it() {
+    let p = params();
+    let weight_n = p.vehicle.mass_kg * p.vehicle.gravity_m_s2;
+    let limit_n = p.contact.skid_friction_coefficient * weight_n;
+    // Three times the dissertation's gust (Sec. 3.5.3), well below mu m g:
+    // the skids hold, but for the regularized friction's creep at F / c
+    // over the six skids (a quarter of a millimetre per second).
+    let force_n = 3.0 * 471.18;
+    let mut held = resting_bogie_pushed_sideways(&p, force_n);
+    for _ in 0..25_000 {
+        held.advance();
+    }
+    let creep_m_s = held.truth().velocity.lateral;
+    let expected_m_s = force_n / (6.0 * p.contact.skid_friction_damping_n_s_per_m);
+    assert!(
+        (creep_m_s - expected_m_s).abs() < 0.05 * expected_m_s && creep_m_s < 3e-4,
+        "creeps at {creep_m_s} m/s under {force_n} N, F / c = {expected_m_s}"
+    );
+    // Twice the Coulomb limit: it slides at (F - mu m g) / m.
+    let force_n = 2.0 * limit_n;
+    let mut sliding = resting_bogie_pushed_sideways(&p, force_n);
+    for _ in 0..10_000 {
+        sliding.advance();
+    }
+    // The magnets' eddy-current damping acts on the sliding bogie too.
+    let truth = sliding.truth();
+    let eddy_n = 6.0 * sliding.model().eddy_lateral_damping_n_s_per_m * truth.velocity.lateral;
+    let expected_m_s2 = (force_n - limit_n - eddy_n) / p.vehicle.mass_kg;
+    let accel_m_s2 = truth.acceleration.lateral;
+    assert!(
+        (accel_m_s2 - expected_m_s2).abs() < 0.01 * expected_m_s2,
+        "slides at {accel_m_s2} m/s^2, (F - mu N - eddy) / m = {expected_m_s2}"
     );
 }
