@@ -8,6 +8,7 @@ pub mod butterworth;
 pub mod disturbance;
 pub mod faults;
 pub mod model;
+pub mod noise;
 pub mod plant;
 pub mod remote;
 pub mod scenario;

@@ -8,8 +8,9 @@ use maglev_calibration::BogieParams;
 use maglev_drivers::sensors::Quantizer;
 use maglev_drivers::{AdcRange, InputScan, SignalIndex};
 use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
+
+use crate::noise::GaussianLanes;
 
 use crate::butterworth::{Butterworth, FilterBank};
 use crate::model::MAGNETS;
@@ -215,7 +216,7 @@ pub struct SensorChain {
     filter: Butterworth,
     state: FilterBank<FILTER_LANES>,
     adc: Quantizer,
-    rng: Pcg64Mcg,
+    noise: GaussianLanes<FILTER_LANES>,
     settled: bool,
 }
 
@@ -227,7 +228,7 @@ impl SensorChain {
             filter: Butterworth::low_pass(aa.order, aa.cutoff_hz, p.sensors.sample_rate_hz),
             state: FilterBank::default(),
             adc: AdcRange::from_params(p).quantizer(),
-            rng: Pcg64Mcg::seed_from_u64(seed),
+            noise: GaussianLanes::new(seed),
             settled: false,
         }
     }
@@ -268,12 +269,8 @@ impl SensorChain {
         self.state.filter(&self.filter, &mut lanes);
         let mut volts = [0.0; CHANNELS];
         volts.copy_from_slice(&lanes[..CHANNELS]);
-        // The draws first (one after another from the generator), then the
-        // arithmetic on all channels at once.
-        let mut noise = [0.0; CHANNELS];
-        for n in &mut noise {
-            *n = StandardNormal.sample(&mut self.rng);
-        }
+        // One standard normal draw per channel, all lanes at once.
+        let noise = self.noise.draw();
         for c in 0..CHANNELS {
             volts[c] = self
                 .adc
