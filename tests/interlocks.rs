@@ -699,11 +699,7 @@ fn gap_mode_residual_stays_well_below_its_limit_in_every_healthy_six_magnet_run(
     // track's gap variation of case 4, the wind gust, the lateral release,
     // the chirp, the payload step): the residual never comes near the limit.
     // (The four-magnet ones have no residual; standard_procedures.rs runs them.)
-    let limit = config()
-        .interlocks
-        .gap_mode_residual
-        .limit
-        .expect("a limit");
+    let limit = residual_limit_m();
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calibration/procedures");
     let mut names: Vec<String> = std::fs::read_dir(&dir)
         .expect("the procedures")
@@ -738,11 +734,7 @@ fn gap_mode_residual_stays_well_below_its_limit_in_every_healthy_six_magnet_run(
 /// The first logged tick after the injection at which a gap-mode residual
 /// passed the limit (the residual of the six magnets, whatever the controller).
 fn residual_crossing_s(r: &RunReport) -> f64 {
-    let limit = config()
-        .interlocks
-        .gap_mode_residual
-        .limit
-        .expect("a limit");
+    let limit = residual_limit_m();
     let (_, setup) = prepared_loop(&six());
     let (residual, limits, active) = (setup.estimator.residual, setup.limits, setup.active);
     logged_samples(r)
@@ -791,6 +783,15 @@ fn slow_gap_drift(index: usize) -> Option<InjectedFault> {
     })
 }
 
+/// The shipped `gap_mode_residual` limit (m).
+fn residual_limit_m() -> f64 {
+    config()
+        .interlocks
+        .gap_mode_residual
+        .limit
+        .expect("a limit")
+}
+
 #[test]
 fn gap_mode_residual_on_a_slowly_drifting_gap_sensor_lands_on_the_other_five() {
     // Gap sensor 2 (front right) drifts up at 10 mm/s. Its controller
@@ -808,11 +809,7 @@ fn gap_mode_residual_on_a_slowly_drifting_gap_sensor_lands_on_the_other_five() {
         },
         2,
     );
-    let limit = config()
-        .interlocks
-        .gap_mode_residual
-        .limit
-        .expect("a limit");
+    let limit = residual_limit_m();
     assert!(residual > limit && residual < 1.5 * limit, "{residual} m");
 }
 
@@ -834,11 +831,7 @@ fn gap_mode_residual_on_a_drifting_middle_gap_sensor_under_the_centralized_contr
         },
         3,
     );
-    let limit = config()
-        .interlocks
-        .gap_mode_residual
-        .limit
-        .expect("a limit");
+    let limit = residual_limit_m();
     assert!(
         residual > 0.4 * limit && residual < 0.75 * limit,
         "{residual} m"

@@ -1,8 +1,9 @@
 //! The simulated bogie out of process (issue 5): `maglev-sim serve` runs the
 //! plant and its amplifiers' heartbeat watchdog in real time, `maglevd run
 //! --backend sim-remote --paced` levitates it through the virtual DAQ, and
-//! the daemon is killed (`kill -9`) or stopped (`SIGSTOP`) mid-hold while
-//! the bench runs on. The bench's view (true gaps, currents, watchdog
+//! the daemon is killed (`kill -9`), stopped (`SIGSTOP`) or starved of CPU
+//! (a busy SCHED_FIFO thread above its loop on the loop's CPU) mid-hold
+//! while the bench runs on. The bench's view (true gaps, currents, watchdog
 //! trips, touchdowns, rail contacts) comes from the server's JSON status lines.
 //!
 //! Both binaries belong to other packages, so cargo does not build them for
@@ -22,12 +23,16 @@
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use maglev_calibration::params::default_params_path;
 use maglev_calibration::BogieParams;
 use maglev_drivers::{ChannelMap, CurrentCommand, Daq, InputScan, OutputFrame};
 use maglev_sim::remote::{Hello, RemoteDaq, RemoteOptions};
+use maglevd::config::RealtimeConfig;
 use serde_json::Value;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
@@ -295,7 +300,8 @@ fn trips(v: &Value) -> Vec<(f64, f64)> {
 
 /// daemon/maglevd.toml with absolute paths, SCHED_FIFO for the loop and
 /// 200 consecutive overruns (20 ms) before the overrun interlock lands.
-fn write_config(dir: &Path) -> PathBuf {
+/// The shipped config for these runs, the loop pinned to `loop_cpu` if given.
+fn write_config(dir: &Path, loop_cpu: Option<usize>) -> PathBuf {
     let daemon_dir = Path::new(ROOT).join("daemon");
     let text =
         std::fs::read_to_string(daemon_dir.join("maglevd.toml")).expect("the shipped config");
@@ -317,6 +323,9 @@ fn write_config(dir: &Path) -> PathBuf {
     config.insert("loop".into(), toml::Value::Table(rt_loop));
     let mut realtime = table(&config, "realtime");
     realtime.insert("sched_fifo_priority".into(), toml::Value::Integer(60));
+    if let Some(cpu) = loop_cpu {
+        realtime.insert("cpu".into(), toml::Value::Integer(cpu as i64));
+    }
     config.insert("realtime".into(), toml::Value::Table(realtime));
     let path = dir.join("maglevd.toml");
     std::fs::write(&path, toml::to_string(&config).expect("TOML")).expect("the test's config");
@@ -426,6 +435,64 @@ fn assert_dropped_onto_the_skids(bench: &Bench, hold_s: f64, fault: &str) -> f64
     tripped_s
 }
 
+/// Every thread of process `pid` on `cpu` (util-linux `taskset`).
+fn pin_process(pid: u32, cpu: usize) {
+    let ok = Command::new("taskset")
+        .args(["-a", "-p", "-c", &cpu.to_string(), &pid.to_string()])
+        .stdout(Stdio::null())
+        .status()
+        .map(|s| s.success());
+    assert_eq!(ok.ok(), Some(true), "taskset -a -p -c {cpu} {pid}");
+}
+
+/// A thread spinning at SCHED_FIFO `priority` on `cpu`: every thread of
+/// lower priority there gets no CPU until it is dropped (it stops by itself
+/// after `MAX_S`, should the test never drop it).
+struct Hog {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Hog {
+    const MAX_S: u64 = 5;
+
+    fn start(cpu: usize, priority: i32) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (started, warnings) = mpsc::channel();
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::spawn(move || {
+            let refused = maglevd::rt::apply_realtime(&RealtimeConfig {
+                mlockall: false,
+                sched_fifo_priority: Some(priority),
+                cpu: Some(cpu),
+            });
+            let _ = started.send(refused);
+            let end = Instant::now() + Duration::from_secs(Self::MAX_S);
+            while !flag.load(Ordering::Relaxed) && Instant::now() < end {
+                std::hint::spin_loop();
+            }
+        });
+        let refused = warnings.recv().expect("the hog thread starts");
+        assert!(
+            refused.is_empty(),
+            "the hog needs SCHED_FIFO {priority} on CPU {cpu} (run as root): {refused:?}"
+        );
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+}
+
+impl Drop for Hog {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
 fn hello_for(params_nominal: &Path) -> (Hello, ChannelMap) {
     let map = ChannelMap::load(params_nominal).expect("the lab's channel map");
     // six-decentralized's gains: centred magnets.
@@ -485,10 +552,10 @@ fn assert_the_latch_needs_the_enable_edge(bench: &Bench) {
 }
 
 #[test]
-fn the_bench_drops_the_bogie_onto_its_skids_when_the_daemon_is_killed_or_stopped() {
+fn the_bench_drops_the_bogie_onto_its_skids_when_the_daemon_is_killed_stopped_or_starved() {
     let (maglevd, maglev_sim) = binaries();
     let dir = tempfile::tempdir().expect("a temporary folder");
-    write_config(dir.path());
+    write_config(dir.path(), None);
     let nominal_m = BogieParams::load(&default_params_path())
         .expect("params")
         .value
@@ -561,6 +628,37 @@ fn the_bench_drops_the_bogie_onto_its_skids_when_the_daemon_is_killed_or_stopped
     assert_eq!(status.code(), Some(1), "the resumed run fails");
     let lines = bench.lines();
     for v in lines.iter().filter(|v| plant_time(v) >= resumed_at_s) {
+        assert!(bools(v, "amplifiers_enabled").iter().all(|e| !e), "{v}");
+        assert!(bools(v, "on_skid").iter().all(|&s| s), "{v}");
+    }
+    let v = bench.last();
+    assert_eq!(trips(&v).len(), 1, "{v}");
+    assert_eq!(v["rail_contacts"], serde_json::json!([0, 0, 0, 0, 0, 0]));
+    bench.process.signal("-TERM");
+    drop(bench);
+
+    // 4. Starved of CPU mid-hold: the daemon's loop pinned to CPU 1 at
+    // SCHED_FIFO 60, a busy thread at SCHED_FIFO 80 on CPU 1, the bench
+    // (SCHED_FIFO 70) pinned to CPU 0 runs on, and so does its watchdog.
+    let starve_dir = dir.path().join("starve");
+    std::fs::create_dir(&starve_dir).expect("a folder for the starved run");
+    write_config(&starve_dir, Some(1));
+    let bench = Bench::start(&maglev_sim, &starve_dir, "bench-starve");
+    pin_process(bench.process.pid(), 0);
+    let mut daemon = start_daemon(&maglevd, &bench, &starve_dir, "daemon-starved");
+    let hold_s = bench.wait_for_hold(nominal_m, 0.0);
+    let hog = Hog::start(1, 80);
+    assert_dropped_onto_the_skids(&bench, hold_s, "CPU starvation");
+    let fed_at_s = plant_time(&bench.last());
+    drop(hog);
+    // Fed again, the daemon finds its deadlines long past: it fails the
+    // run, and the latched amplifiers never conduct again.
+    let status = daemon.wait_exit(Duration::from_secs(30));
+    let summary =
+        std::fs::read_to_string(starve_dir.join("daemon-starved.out")).unwrap_or_default();
+    println!("starved daemon: {status}\n{summary}");
+    assert_eq!(status.code(), Some(1), "the starved run fails");
+    for v in bench.lines().iter().filter(|v| plant_time(v) >= fed_at_s) {
         assert!(bools(v, "amplifiers_enabled").iter().all(|e| !e), "{v}");
         assert!(bools(v, "on_skid").iter().all(|&s| s), "{v}");
     }

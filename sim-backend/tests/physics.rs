@@ -13,6 +13,16 @@ fn params() -> BogieParams {
 }
 
 fn plant(p: &BogieParams, drive: Drive, initial: InitialState, stagger: StaggerLayout) -> Plant {
+    disturbed_plant(p, drive, initial, stagger, Disturbances::default())
+}
+
+fn disturbed_plant(
+    p: &BogieParams,
+    drive: Drive,
+    initial: InitialState,
+    stagger: StaggerLayout,
+    disturbances: Disturbances,
+) -> Plant {
     let model = BogieModel::new(p, stagger).expect("model");
     Plant::new(
         model,
@@ -21,7 +31,7 @@ fn plant(p: &BogieParams, drive: Drive, initial: InitialState, stagger: StaggerL
             substeps: 1,
             period_s: 1.0 / p.sensors.sample_rate_hz,
             initial,
-            disturbances: Disturbances::default(),
+            disturbances,
         },
     )
 }
@@ -236,7 +246,6 @@ fn a_closing_gap_ends_in_reported_rail_contact_never_passing_through() {
 
 /// A resting bogie pushed sideways by a steady force, from 0.5 s on.
 fn resting_bogie_pushed_sideways(p: &BogieParams, force_n: f64) -> Plant {
-    let model = BogieModel::new(p, StaggerLayout::Centred).expect("model");
     let gust = maglev_calibration::params::WindGust {
         amplitude_n: force_n,
         start_s: 0.5,
@@ -244,18 +253,16 @@ fn resting_bogie_pushed_sideways(p: &BogieParams, force_n: f64) -> Plant {
         shape: maglev_calibration::params::GustShape::OneMinusCosine,
         rise_s: 0.01,
     };
-    Plant::new(
-        model,
-        PlantConfig {
-            drive: Drive::Amplifier,
-            substeps: 1,
-            period_s: 1.0 / p.sensors.sample_rate_hz,
-            initial: InitialState::Resting,
-            disturbances: Disturbances {
-                wind_gust: Some(gust),
-                ..Disturbances::default()
-            },
-        },
+    let disturbances = Disturbances {
+        wind_gust: Some(gust),
+        ..Disturbances::default()
+    };
+    disturbed_plant(
+        p,
+        Drive::Amplifier,
+        InitialState::Resting,
+        StaggerLayout::Centred,
+        disturbances,
     )
 }
 
