@@ -14,12 +14,12 @@ use maglev_calibration::{sha256_hex, BogieParams, FileError};
 use maglev_controllers::{build_controller, Geometry};
 use maglev_drivers::channel_map::MapMode;
 use maglev_drivers::comedi::{hw_check, ComediDaq, HwCheckOptions, OpenOptions};
-use maglev_drivers::{ChannelMap, CurrentCommand, Daq, SensorModels};
+use maglev_drivers::{ChannelMap, Daq, SensorModels};
 use maglev_sim::plant::ContactLog;
 use maglev_sim::remote::{Hello, RemoteDaq, RemoteOptions};
 use maglev_sim::{
-    BenchInputs, BogieModel, Drive, FaultSchedule, InitialState, Pacing, Plant, PlantConfig,
-    SafetyLog, SensorChain, SensorErrors, SensorSet, SimDaq, StaggerLayout,
+    BenchInputs, FaultSchedule, RestingBench, SafetyLog, SensorErrors, SensorSet, SimDaq,
+    StaggerLayout,
 };
 use serde_json::{json, Value};
 
@@ -657,35 +657,24 @@ pub(crate) fn sim_bench(
     stagger: StaggerLayout,
     disturbances: maglev_sim::Disturbances,
 ) -> Result<SimDaq, DaemonError> {
-    let period_s = (1e9 / config.rt_loop.rate_hz).round() * 1e-9;
-    let model = BogieModel::new(params, stagger)
-        .map_err(|e| DaemonError::Backend(format!("the simulated bogie cannot be built: {e}")))?;
-    let plant = Plant::new(
-        model,
-        PlantConfig {
-            drive: Drive::Amplifier,
-            substeps: 1,
-            period_s,
-            initial: InitialState::Resting,
-            disturbances,
-        },
-    );
-    let set = match &opts.sim_sensor_errors {
+    let sensors = match &opts.sim_sensor_errors {
         Some(errors) => SensorSet::with_errors(params, errors),
         None => SensorSet::nominal(params),
     };
-    let sensors = SensorChain::new(params, set, opts.seed);
     // The loop, not the backend, keeps time: the simulated DAQ runs in lockstep
     // and the loop sleeps to its deadlines when paced.
-    let mut daq = SimDaq::new(
-        plant,
-        sensors,
+    let mut daq = SimDaq::resting(RestingBench {
+        params,
         map,
-        CurrentCommand::from_params(params),
-        Pacing::Lockstep,
-    );
+        stagger,
+        disturbances,
+        sensors,
+        noise_seed: opts.seed,
+        period_s: (1e9 / config.rt_loop.rate_hz).round() * 1e-9,
+        heartbeat_watchdog_s: config.interlocks.heartbeat_watchdog_s,
+    })
+    .map_err(|e| DaemonError::Backend(format!("the simulated bogie cannot be built: {e}")))?;
     daq.set_bench_inputs(opts.bench);
-    daq.set_heartbeat_watchdog(Some(config.interlocks.heartbeat_watchdog_s));
     Ok(daq)
 }
 

@@ -20,4 +20,4 @@ pub use faults::{FaultSchedule, InjectedFault, SafetyLog, ScheduledFault, Sensor
 pub use model::{BogieModel, Coords, StaggerLayout, MAGNETS};
 pub use plant::{Drive, InitialState, MagnetTruth, Plant, PlantConfig, PlantInputs, Truth};
 pub use sensors::{SensorChain, SensorErrors, SensorSet};
-pub use sim_daq::{BenchInputs, Pacing, SimDaq};
+pub use sim_daq::{BenchInputs, Pacing, RestingBench, SimDaq};

@@ -23,10 +23,13 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
+use maglev_calibration::BogieParams;
+
+use crate::disturbance::Disturbances;
 use crate::faults::{FaultSchedule, FaultState, InjectedFault, SafetyLog};
-use crate::model::MAGNETS;
-use crate::plant::{Plant, PlantInputs};
-use crate::sensors::{SensorChain, CHANNELS};
+use crate::model::{BogieModel, ModelError, StaggerLayout, MAGNETS};
+use crate::plant::{Drive, InitialState, Plant, PlantConfig, PlantInputs};
+use crate::sensors::{SensorChain, SensorSet, CHANNELS};
 
 /// How the simulated DAQ relates to wall-clock time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -42,6 +45,21 @@ pub enum Pacing {
 pub struct BenchInputs {
     pub estop_pressed: bool,
     pub amplifier_fault: bool,
+}
+
+/// What a simulated bench at rest on its skids is made of: the daemon's
+/// `sim` backend and `maglev-sim serve` both build theirs from it.
+#[derive(Debug, Clone)]
+pub struct RestingBench<'a> {
+    pub params: &'a BogieParams,
+    pub map: &'a ChannelMap,
+    pub stagger: StaggerLayout,
+    pub disturbances: Disturbances,
+    pub sensors: SensorSet,
+    pub noise_seed: u64,
+    pub period_s: f64,
+    /// The amplifiers' heartbeat watchdog (s).
+    pub heartbeat_watchdog_s: f64,
 }
 
 pub struct SimDaq {
@@ -101,6 +119,32 @@ impl SimDaq {
             on_skid: [true; MAGNETS],
             wall_clock_stalls: false,
         }
+    }
+
+    /// The bogie at rest on its skids, its coils behind the amplifiers
+    /// (one RK4 step a control period), in lockstep, with the heartbeat
+    /// watchdog armed and no faults scheduled.
+    pub fn resting(b: RestingBench) -> Result<Self, ModelError> {
+        let plant = Plant::new(
+            BogieModel::new(b.params, b.stagger)?,
+            PlantConfig {
+                drive: Drive::Amplifier,
+                substeps: 1,
+                period_s: b.period_s,
+                initial: InitialState::Resting,
+                disturbances: b.disturbances,
+            },
+        );
+        let sensors = SensorChain::new(b.params, b.sensors, b.noise_seed);
+        let mut daq = Self::new(
+            plant,
+            sensors,
+            b.map,
+            CurrentCommand::from_params(b.params),
+            Pacing::Lockstep,
+        );
+        daq.set_heartbeat_watchdog(Some(b.heartbeat_watchdog_s));
+        Ok(daq)
     }
 
     /// Arms the amplifiers' heartbeat watchdog: they disable themselves when

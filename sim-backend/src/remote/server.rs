@@ -19,15 +19,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use maglev_calibration::BogieParams;
-use maglev_drivers::{ChannelMap, CurrentCommand, Daq, InputScan, OutputFrame};
+use maglev_drivers::{ChannelMap, Daq, InputScan, OutputFrame};
 use serde_json::{json, Value};
 
 use super::seqpacket::{Received, SeqPacket};
 use super::wire::{Hello, Message, Refused, Scan, Welcome, MAX_MESSAGE_BYTES};
-use crate::model::{BogieModel, StaggerLayout, MAGNETS};
-use crate::plant::{Drive, InitialState, Plant, PlantConfig};
-use crate::sensors::{SensorChain, SensorErrors, SensorSet};
-use crate::{FaultSchedule, Pacing, SimDaq};
+use crate::model::{StaggerLayout, MAGNETS};
+use crate::sensors::{SensorErrors, SensorSet};
+use crate::{FaultSchedule, RestingBench, SimDaq};
 
 /// What the simulated bench is made of (the server's command line).
 #[derive(Debug, Clone, PartialEq)]
@@ -88,34 +87,26 @@ impl Bench {
         } else {
             StaggerLayout::Centred
         };
-        let model = BogieModel::new(&params, layout).map_err(|e| {
+        let sensors = match c.sensor_errors {
+            Some(seed) => SensorSet::with_errors(&params, &SensorErrors::typical(seed)),
+            None => SensorSet::nominal(&params),
+        };
+        let mut daq = SimDaq::resting(RestingBench {
+            params: &params,
+            map: &map.value,
+            stagger: layout,
+            disturbances: Default::default(),
+            sensors,
+            noise_seed: c.seed,
+            period_s: period_ns as f64 * 1e-9,
+            heartbeat_watchdog_s: c.watchdog_s,
+        })
+        .map_err(|e| {
             format!(
                 "{}: the simulated bogie cannot be built: {e}",
                 c.params.display()
             )
         })?;
-        let plant = Plant::new(
-            model,
-            PlantConfig {
-                drive: Drive::Amplifier,
-                substeps: 1,
-                period_s: period_ns as f64 * 1e-9,
-                initial: InitialState::Resting,
-                disturbances: Default::default(),
-            },
-        );
-        let set = match c.sensor_errors {
-            Some(seed) => SensorSet::with_errors(&params, &SensorErrors::typical(seed)),
-            None => SensorSet::nominal(&params),
-        };
-        let mut daq = SimDaq::new(
-            plant,
-            SensorChain::new(&params, set, c.seed),
-            &map.value,
-            CurrentCommand::from_params(&params),
-            Pacing::Lockstep,
-        );
-        daq.set_heartbeat_watchdog(Some(c.watchdog_s));
         if let Some(f) = &c.faults {
             daq.set_fault_schedule(FaultSchedule::load(f).map_err(|e| e.to_string())?);
         }
