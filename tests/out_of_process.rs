@@ -435,6 +435,29 @@ fn assert_dropped_onto_the_skids(bench: &Bench, hold_s: f64, fault: &str) -> f64
     tripped_s
 }
 
+/// A daemon running again after `since_s` (plant time) finds its deadlines
+/// long past: it fails the run (exit 1, its summary in `out`), and the
+/// latched amplifiers never conduct again; the bench saw one trip, no rail contact.
+fn assert_the_resumed_run_fails(
+    daemon: &mut Process,
+    bench: &Bench,
+    out: &Path,
+    since_s: f64,
+    what: &str,
+) {
+    let status = daemon.wait_exit(Duration::from_secs(30));
+    let summary = std::fs::read_to_string(out).unwrap_or_default();
+    println!("{what} daemon: {status}\n{summary}");
+    assert_eq!(status.code(), Some(1), "the {what} run fails");
+    for v in bench.lines().iter().filter(|v| plant_time(v) >= since_s) {
+        assert!(bools(v, "amplifiers_enabled").iter().all(|e| !e), "{v}");
+        assert!(bools(v, "on_skid").iter().all(|&s| s), "{v}");
+    }
+    let v = bench.last();
+    assert_eq!(trips(&v).len(), 1, "{v}");
+    assert_eq!(v["rail_contacts"], serde_json::json!([0, 0, 0, 0, 0, 0]));
+}
+
 /// Every thread of process `pid` on `cpu` (util-linux `taskset`).
 fn pin_process(pid: u32, cpu: usize) {
     let ok = Command::new("taskset")
@@ -621,19 +644,8 @@ fn the_bench_drops_the_bogie_onto_its_skids_when_the_daemon_is_killed_stopped_or
     // long past: it fails the run; the latched amplifiers never conduct.
     let resumed_at_s = plant_time(&bench.last());
     daemon.signal("-CONT");
-    let status = daemon.wait_exit(Duration::from_secs(30));
-    let summary =
-        std::fs::read_to_string(dir.path().join("daemon-stopped.out")).unwrap_or_default();
-    println!("resumed daemon: {status}\n{summary}");
-    assert_eq!(status.code(), Some(1), "the resumed run fails");
-    let lines = bench.lines();
-    for v in lines.iter().filter(|v| plant_time(v) >= resumed_at_s) {
-        assert!(bools(v, "amplifiers_enabled").iter().all(|e| !e), "{v}");
-        assert!(bools(v, "on_skid").iter().all(|&s| s), "{v}");
-    }
-    let v = bench.last();
-    assert_eq!(trips(&v).len(), 1, "{v}");
-    assert_eq!(v["rail_contacts"], serde_json::json!([0, 0, 0, 0, 0, 0]));
+    let out = dir.path().join("daemon-stopped.out");
+    assert_the_resumed_run_fails(&mut daemon, &bench, &out, resumed_at_s, "resumed");
     bench.process.signal("-TERM");
     drop(bench);
 
@@ -651,19 +663,7 @@ fn the_bench_drops_the_bogie_onto_its_skids_when_the_daemon_is_killed_stopped_or
     assert_dropped_onto_the_skids(&bench, hold_s, "CPU starvation");
     let fed_at_s = plant_time(&bench.last());
     drop(hog);
-    // Fed again, the daemon finds its deadlines long past: it fails the
-    // run, and the latched amplifiers never conduct again.
-    let status = daemon.wait_exit(Duration::from_secs(30));
-    let summary =
-        std::fs::read_to_string(starve_dir.join("daemon-starved.out")).unwrap_or_default();
-    println!("starved daemon: {status}\n{summary}");
-    assert_eq!(status.code(), Some(1), "the starved run fails");
-    for v in bench.lines().iter().filter(|v| plant_time(v) >= fed_at_s) {
-        assert!(bools(v, "amplifiers_enabled").iter().all(|e| !e), "{v}");
-        assert!(bools(v, "on_skid").iter().all(|&s| s), "{v}");
-    }
-    let v = bench.last();
-    assert_eq!(trips(&v).len(), 1, "{v}");
-    assert_eq!(v["rail_contacts"], serde_json::json!([0, 0, 0, 0, 0, 0]));
+    let out = starve_dir.join("daemon-starved.out");
+    assert_the_resumed_run_fails(&mut daemon, &bench, &out, fed_at_s, "starved");
     bench.process.signal("-TERM");
 }
