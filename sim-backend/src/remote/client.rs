@@ -147,6 +147,34 @@ impl RemoteDaq {
     }
 }
 
+impl Drop for RemoteDaq {
+    /// Leaves cleanly. Closing a Unix socket with unread messages in its
+    /// queue (the server's scans, one a period) resets the connection, and
+    /// the server may then lose the output frames still queued for it: the
+    /// last ones of a landed run, which lower the enable line, so the
+    /// amplifiers' watchdog would trip on the stopped heartbeat. So the
+    /// outputs are ended first (the server reads them, then the end), and
+    /// the scans read until the server closes its side (or 0.1 s passed).
+    fn drop(&mut self) {
+        if self.socket.shutdown_write().is_err() {
+            return;
+        }
+        let end = Instant::now() + Duration::from_millis(100);
+        loop {
+            match self.socket.try_recv(&mut self.buf) {
+                Ok(Received::Message(_)) => {}
+                Ok(Received::Empty) => {
+                    let now = Instant::now();
+                    if now >= end || !matches!(self.socket.wait_readable(end - now), Ok(true)) {
+                        return;
+                    }
+                }
+                _ => return,
+            }
+        }
+    }
+}
+
 impl Daq for RemoteDaq {
     fn read_scan(&mut self, scan: &mut InputScan) -> Result<(), DaqError> {
         loop {

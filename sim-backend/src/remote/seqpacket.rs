@@ -177,6 +177,16 @@ impl SeqPacket {
         Ok(true)
     }
 
+    /// Sends nothing more: the peer reads what was sent, then the end.
+    pub fn shutdown_write(&self) -> io::Result<()> {
+        // SAFETY: plain syscall on an open descriptor.
+        let rc = unsafe { libc::shutdown(self.fd.as_raw_fd(), libc::SHUT_WR) };
+        if rc < 0 {
+            return Err(io::Error::last_os_error());
+        }
+        Ok(())
+    }
+
     /// Receives one message without blocking. A message longer than `buf`
     /// is cut to it (and reported with its full length by the kernel: the
     /// caller's size check refuses it).
