@@ -13,7 +13,7 @@ mod common;
 use maglev_sim::{FaultSchedule, InjectedFault, SensorKind};
 use maglevd::config::{default_config_path, Config};
 use maglevd::logger::{EVENTS_TOPIC, SAMPLE_TOPIC};
-use maglevd::{Fault, Reaction, RunOptions, RunReport};
+use maglevd::{Fault, Reaction, RunOptions, RunReport, StageKind};
 
 /// SAFETY.md at the repository's root.
 fn safety_md() -> String {
@@ -225,22 +225,33 @@ fn check_trip(case: &Case, ran: Ran) -> RunReport {
 fn assert_log_holds_trip(r: &RunReport, name: &str, reaction: Reaction) {
     let il = r.loop_report.interlocks;
     assert_eq!(r.logger.error, None, "{name}: the log failed");
+    // The first event of this fault is the trip (it may clear and rise again).
+    let trip = logged_events(r)
+        .into_iter()
+        .find(|e| e["event"] == "fault" && e["fault"] == name)
+        .unwrap_or_else(|| panic!("{name}: no fault event in the log"));
+    assert_eq!(trip["reaction"], reaction.name(), "{name}");
+    assert!(trip["value"].is_number(), "{name}: {trip}");
+    assert_eq!(trip["tick"], il.first_fault_tick, "{name}");
+}
+
+/// The log's events, in order.
+fn logged_events(r: &RunReport) -> Vec<serde_json::Value> {
     let bytes = std::fs::read(&r.log_path).expect("log");
-    let mut found = false;
-    for m in mcap::MessageStream::new(&bytes).expect("stream") {
-        let m = m.expect("message");
-        if m.channel.topic == EVENTS_TOPIC {
-            let e: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
-            // The first event of this fault is the trip (it may clear and rise again).
-            if !found && e["event"] == "fault" && e["fault"] == name {
-                assert_eq!(e["reaction"], reaction.name(), "{name}");
-                assert!(e["value"].is_number(), "{name}: {e}");
-                assert_eq!(e["tick"], il.first_fault_tick, "{name}");
-                found = true;
-            }
-        }
-    }
-    assert!(found, "{name}: no fault event in the log");
+    mcap::MessageStream::new(&bytes)
+        .expect("stream")
+        .map(|m| m.expect("message"))
+        .filter(|m| m.channel.topic == EVENTS_TOPIC)
+        .map(|m| serde_json::from_slice(&m.data).expect("json"))
+        .collect()
+}
+
+/// The log's `controller_degraded` events.
+fn degradations(r: &RunReport) -> Vec<serde_json::Value> {
+    logged_events(r)
+        .into_iter()
+        .filter(|e| e["event"] == "controller_degraded")
+        .collect()
 }
 
 /// The log's samples, decoded, in order.
@@ -286,27 +297,61 @@ fn daq_error_on_a_read_timeout_is_a_safe_off() {
 }
 
 #[test]
-fn current_disagree_on_a_dead_amplifier_lands_on_the_other_five() {
-    let r = trips(Case {
+fn current_disagree_on_a_dead_amplifier_lands_on_the_four_corners() {
+    // Amplifier 3 (middle left) dies mid-hold: the landing switches to
+    // six-decentralized's degraded configuration, four-decentralized on
+    // magnets 1, 2, 5, 6, started afresh at that tick's measurements;
+    // magnet 4, healthy, lets go and the corners carry the bogie down.
+    let case = Case {
         lost: Some(3),
         ..Case::new(
             Fault::CurrentDisagree,
             Some(InjectedFault::AmplifierDead { magnet: 3 }),
         )
-    });
-    assert_eq!(r.loop_report.interlocks.first_fault_magnet, 3);
+    };
+    let ran = run_case(&case);
+    let (switched, samples) = (degradations(&ran.r), logged_samples(&ran.r));
+    let il = check_trip(&case, ran).loop_report.interlocks;
+    assert_eq!(il.first_fault_magnet, 3);
+    assert_eq!(switched.len(), 1, "{switched:?}");
+    assert_eq!(switched[0]["magnets"], serde_json::json!([1, 2, 5, 6]));
+    assert_eq!(switched[0]["tick"], il.first_fault_tick);
+    // The outcome: how far the corners strayed from their setpoints while
+    // the four-magnet controller took over and landed them.
+    let after: Vec<_> = samples
+        .into_iter()
+        .filter(|s| s.tick >= il.first_fault_tick)
+        .collect();
+    let corners = [0, 1, 4, 5];
+    let peak_error_m = after
+        .iter()
+        .filter(|s| s.stage == StageKind::Land)
+        .flat_map(|s| corners.map(|i| (s.gap_m[i] - s.setpoint_gap_m[i]).abs()))
+        .fold(0.0, f64::max);
+    println!(
+        "current_disagree: four corners after the switch: peak gap error {:.3} mm",
+        peak_error_m * 1e3
+    );
+    assert!(peak_error_m < 0.0015, "{peak_error_m} m");
+    let last = after.last().expect("samples after the trip");
+    assert_eq!(last.current_command_a[3], 0.0, "magnet 4 let go");
 }
 
 #[test]
 fn current_disagree_on_an_open_coil_lands_on_the_other_five() {
-    let r = trips(Case {
+    let case = Case {
         lost: Some(5),
         ..Case::new(
             Fault::CurrentDisagree,
             Some(InjectedFault::CoilOpen { magnet: 5 }),
         )
-    });
+    };
+    let ran = run_case(&case);
+    let switched = degradations(&ran.r);
+    let r = check_trip(&case, ran);
     assert_eq!(r.loop_report.interlocks.first_fault_magnet, 5);
+    // A corner: the four-magnet configuration needs it, so no switch.
+    assert_eq!(switched, Vec::<serde_json::Value>::new());
 }
 
 #[test]

@@ -48,6 +48,11 @@ pub struct GainFile {
     /// The flux inner loop; absent means none.
     #[serde(default)]
     pub flux_loop: Option<FluxLoopFile>,
+    /// The gain file (relative to this one) of a configuration on fewer of
+    /// these magnets that a controlled landing switches to when a magnet
+    /// outside it is lost (issue 5: six magnets to four); absent means none.
+    #[serde(default)]
+    pub degraded: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -225,6 +230,56 @@ impl GainFile {
         let loaded: Loaded<Self> = read_toml(path)?;
         loaded.value.validate(params, path)?;
         Ok(loaded)
+    }
+
+    /// The degraded configuration this file names (`degraded`), loaded and
+    /// checked: its magnets a strict subset of these, the same stagger, no
+    /// degraded configuration of its own. `path` is this file's.
+    pub fn load_degraded(
+        &self,
+        path: &Path,
+        params: &BogieParams,
+    ) -> Result<Option<Loaded<Self>>, FileError> {
+        let Some(relative) = &self.degraded else {
+            return Ok(None);
+        };
+        let degraded_path = path.parent().unwrap_or(Path::new(".")).join(relative);
+        let shown = relative.display().to_string();
+        if !degraded_path.is_file() {
+            return Err(FileError::new(
+                path,
+                "degraded",
+                &shown,
+                format!("names no file (looked for {})", degraded_path.display()),
+            ));
+        }
+        let degraded = Self::load(&degraded_path, params)?;
+        let d = &degraded.value;
+        let mut c = Checker::new(path);
+        c.require(
+            d.magnets.iter().all(|i| self.magnets.contains(i))
+                && d.magnets.len() < self.magnets.len(),
+            "degraded",
+            &shown,
+            &format!(
+                "drives magnets {:?}: not a strict subset of this file's {:?}",
+                d.magnets, self.magnets
+            ),
+        );
+        c.require(
+            d.stagger == self.stagger,
+            "degraded",
+            &shown,
+            "is for a bogie with another stagger",
+        );
+        c.require(
+            d.degraded.is_none(),
+            "degraded",
+            &shown,
+            "names a degraded configuration of its own (one level only)",
+        );
+        c.finish()?;
+        Ok(Some(degraded))
     }
 
     /// Loads one of the shipped configurations by name.
@@ -443,6 +498,69 @@ mod tests {
         let g: GainFile = maglev_calibration::parse_toml(text, origin)?;
         g.validate(&params(), origin)?;
         Ok(g)
+    }
+
+    #[test]
+    fn six_magnet_files_name_their_four_magnet_kin_as_degraded() {
+        let p = params();
+        for name in CONFIGURATIONS.iter().filter(|n| n.starts_with("six")) {
+            let path = gain_file_path(name);
+            let g = GainFile::shipped(name, &p).unwrap();
+            let d = g
+                .load_degraded(&path, &p)
+                .unwrap()
+                .expect("a degraded configuration");
+            assert_eq!(d.value.magnets, vec![1, 2, 5, 6], "{name}");
+            assert_eq!(d.value.scheme, g.scheme, "{name}");
+            assert_eq!(d.value.flux_loop.is_some(), g.flux_loop.is_some(), "{name}");
+        }
+    }
+
+    #[test]
+    fn a_degraded_configuration_must_be_a_smaller_set_of_the_same_bogie() {
+        let p = params();
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, text: String| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, text).unwrap();
+            path
+        };
+        let four = shipped_text("four-decentralized");
+        let six = shipped_text("six-decentralized");
+        let refusal = |six_text: String| {
+            let path = write("six.toml", six_text);
+            let g = GainFile::load(&path, &p).unwrap().value;
+            g.load_degraded(&path, &p).unwrap_err().to_string()
+        };
+        let naming = |target: &str| {
+            six.replace(
+                "degraded = \"four-decentralized.toml\"",
+                &format!("degraded = \"{target}\""),
+            )
+        };
+        assert!(refusal(naming("none.toml")).contains("names no file"));
+        write(
+            "same.toml",
+            six.replace("degraded = \"four-decentralized.toml\"\n", ""),
+        );
+        assert!(refusal(naming("same.toml")).contains("not a strict subset"));
+        write(
+            "staggered.toml",
+            four.replace("stagger = false", "stagger = true"),
+        );
+        assert!(refusal(naming("staggered.toml")).contains("another stagger"));
+        write(
+            "nested.toml",
+            four.replace(
+                "stagger = false\n",
+                "stagger = false\ndegraded = \"x.toml\"\n",
+            ),
+        );
+        assert!(refusal(naming("nested.toml")).contains("one level only"));
+        write("four.toml", four);
+        let ok = write("ok.toml", naming("four.toml"));
+        let g = GainFile::load(&ok, &p).unwrap().value;
+        assert!(g.load_degraded(&ok, &p).unwrap().is_some());
     }
 
     #[test]

@@ -206,6 +206,14 @@ impl Fault {
         )
     }
 
+    /// Whether the fault, raised on one magnet, costs the landing that
+    /// magnet: its gap reading (above) or its coil current
+    /// (`current_disagree`: a dead amplifier or an open coil). A degraded
+    /// configuration without it may then take over (`GainFile::degraded`).
+    pub fn loses_magnet(self) -> bool {
+        self.distrusts_gap_sensor() || self == Self::CurrentDisagree
+    }
+
     pub fn from_name(name: &str) -> Option<Fault> {
         Self::ALL.iter().copied().find(|f| f.name() == name)
     }

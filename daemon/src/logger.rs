@@ -487,6 +487,13 @@ pub fn event_json(e: &Event, period_ns: u64) -> Value {
             EventKind::Finished { succeeded } => {
                 o.insert("succeeded".into(), succeeded.into());
             }
+            EventKind::ControllerDegraded { magnets } => {
+                let ids: Vec<u8> = (0..8u8)
+                    .filter(|i| magnets & (1 << i) != 0)
+                    .map(|i| i + 1)
+                    .collect();
+                o.insert("magnets".into(), ids.into());
+            }
             EventKind::AbortRequested | EventKind::TestInputStarted => {}
         }
         v

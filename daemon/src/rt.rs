@@ -654,6 +654,10 @@ pub struct LoopSetup {
     pub models: SensorModels,
     pub index: SignalIndex,
     pub controller: Box<dyn Controller>,
+    /// The configuration on fewer magnets a controlled landing switches to
+    /// once a magnet outside it is lost (`GainFile::degraded`), built
+    /// before the loop starts; the switch is a swap and a reset.
+    pub degraded: Option<Box<dyn Controller>>,
     pub active: [bool; MAGNETS],
     pub estimator: Estimator,
     pub timing: Timing,
@@ -1398,6 +1402,10 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
     // not to be trusted (`Fault::distrusts_gap_sensor`), and the others.
     let mut dropped = [false; MAGNETS];
     let mut flying = active;
+    // Magnets lost to a landing fault (`Fault::loses_magnet`), and whether
+    // the degraded configuration has taken over.
+    let mut lost = [false; MAGNETS];
+    let mut degraded_in_force = false;
     let mut scan = InputScan::default();
     let mut m = Measurements::at([0.0; MAGNETS], [0.0; MAGNETS]);
     let mut out = OutputFrame::default();
@@ -1623,12 +1631,34 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         for f in Fault::ALL {
             let (magnet, _) = detail[f as usize];
             if faults & f.bit() != 0
-                && f.distrusts_gap_sensor()
+                && f.loses_magnet()
                 && interlocks.reaction_of(f) >= Reaction::Land
                 && magnet > 0
             {
-                dropped[magnet as usize - 1] = true;
-                flying[magnet as usize - 1] = false;
+                let i = magnet as usize - 1;
+                lost[i] = true;
+                if f.distrusts_gap_sensor() {
+                    dropped[i] = true;
+                    flying[i] = false;
+                }
+            }
+        }
+        // A lost magnet outside the degraded configuration: it lands the
+        // bogie from here, started afresh at these measurements.
+        if !degraded_in_force && lost.contains(&true) {
+            if let Some(degraded) = setup.degraded.as_mut() {
+                let drives = degraded.active();
+                if (0..MAGNETS).all(|i| !(lost[i] && drives[i])) {
+                    std::mem::swap(&mut setup.controller, degraded);
+                    setup.controller.reset(&m, &seq.sp);
+                    degraded_in_force = true;
+                    let mut mask = 0u8;
+                    for i in 0..MAGNETS {
+                        flying[i] &= drives[i];
+                        mask |= u8::from(drives[i]) << i;
+                    }
+                    events.push(tick, EventKind::ControllerDegraded { magnets: mask });
+                }
             }
         }
         if ack_request {

@@ -686,6 +686,10 @@ fn loop_setup(opts: &RunOptions, p: &Prepared) -> Result<LoopSetup, DaemonError>
     let period_s = period_ns as f64 * 1e-9;
     let plan = Plan::new(&p.procedure.file.value, params);
     let controller = build_controller(params, gains, &p.procedure.gains.path)?;
+    let degraded = match &p.procedure.degraded {
+        Some(d) => Some(build_controller(params, &d.value, &d.path)?),
+        None => None,
+    };
     let active = controller.active();
     let geometry = Geometry::new(params, &gains.magnets, gains.stagger)
         .map_err(|e| FileError::new(&p.procedure.gains.path, "magnets", "", e))?;
@@ -703,6 +707,7 @@ fn loop_setup(opts: &RunOptions, p: &Prepared) -> Result<LoopSetup, DaemonError>
         models: p.sensor_models,
         index: p.channel_map.index,
         controller,
+        degraded,
         active,
         estimator,
         timing: if opts.paced {

@@ -211,6 +211,12 @@ pub enum EventKind {
     AbortRequested,
     /// The hold's test input started.
     TestInputStarted,
+    /// A controlled landing switched to the degraded configuration after
+    /// losing a magnet outside it; `magnets`: the ones it drives (bit i =
+    /// magnet i + 1).
+    ControllerDegraded {
+        magnets: u8,
+    },
     /// The loop finished; `succeeded` as the run's outcome.
     Finished {
         succeeded: bool,
@@ -227,6 +233,7 @@ impl EventKind {
             Self::Reaction { .. } => "reaction",
             Self::AbortRequested => "abort_requested",
             Self::TestInputStarted => "test_input_started",
+            Self::ControllerDegraded { .. } => "controller_degraded",
             Self::Finished { .. } => "finished",
         }
     }
