@@ -7,6 +7,7 @@
 pub mod butterworth;
 pub mod disturbance;
 pub mod faults;
+mod isa;
 pub mod model;
 pub mod noise;
 pub mod plant;

@@ -10,6 +10,7 @@
 use maglev_calibration::magnetics::{farthest, AnchorBank, ANCHOR_REFRESH};
 
 use crate::disturbance::Disturbances;
+use crate::isa::{vectorized, HotPath, Portable, Tier};
 use crate::model::{BogieModel, Coords, MAGNETS, MAX_MODES};
 
 /// Number of generalized coordinates (5 rigid + the flexible slots).
@@ -140,10 +141,11 @@ pub struct Plant {
     forces_now: Forces,
     /// What each amplifier does over the present step (see [`CoilDrive`]).
     drive: CoilDrive,
-    /// The state derivative's mechanical part (rates and accelerations) at
-    /// the present state and forces; it does not depend on the inputs, so it
-    /// serves both the truth and the next step's first stage.
-    mechanics_now: StateVec,
+    /// The state derivative at the present state and forces. Its mechanical
+    /// part (rates and accelerations) does not depend on the inputs, so it
+    /// serves both the truth and the next step's first stage, whose coil
+    /// part is worked out anew under that step's inputs.
+    derivative_now: StateVec,
     /// Where each magnet's laws were last evaluated exactly; evaluations in
     /// between expand around it (MagnetModel::points_near), which keeps the
     /// transcendental functions off the hot path.
@@ -262,7 +264,7 @@ impl Plant {
             contacts: ContactLog::default(),
             forces_now: Forces::default(),
             drive: CoilDrive::default(),
-            mechanics_now: [0.0; NX],
+            derivative_now: [0.0; NX],
             anchors: AnchorBank::filled(&first_anchor),
             coil_open: [false; MAGNETS],
         };
@@ -343,29 +345,31 @@ impl Plant {
     }
 
     #[inline(always)]
-    fn advance_portable(&mut self) {
+    fn advance_with<T: Tier>(&mut self) {
         let h = self.config.period_s / self.config.substeps as f64;
         for _ in 0..self.config.substeps {
-            self.rk4_step(h);
+            self.rk4_step::<T>(h);
         }
         self.update_truth();
     }
 
     #[inline(always)]
-    fn rk4_step(&mut self, h: f64) {
+    fn rk4_step<T: Tier>(&mut self, h: f64) {
         let t = self.t;
         let x0 = self.x;
         self.drive = self.coil_drive();
         // The first stage's forces and mechanics are the present ones
         // (refresh_forces has them); only the coils see the new inputs.
-        let mut k1 = self.mechanics_now;
+        let mut k1 = self.derivative_now;
         k1[CURRENT..].copy_from_slice(&self.coils(&self.forces_now).1[..MAGNETS]);
+        let mut scratch = Forces::default();
+        let (mut k2, mut k3, mut k4) = ([0.0; NX], [0.0; NX], [0.0; NX]);
         let x1 = axpy(&x0, 0.5 * h, &k1);
-        let k2 = self.derivative(t + 0.5 * h, &x1, &self.forces(t + 0.5 * h, &x1));
+        self.evaluate_out_of_line::<T>(t + 0.5 * h, &x1, &mut scratch, &mut k2);
         let x2 = axpy(&x0, 0.5 * h, &k2);
-        let k3 = self.derivative(t + 0.5 * h, &x2, &self.forces(t + 0.5 * h, &x2));
+        self.evaluate_out_of_line::<T>(t + 0.5 * h, &x2, &mut scratch, &mut k3);
         let x3 = axpy(&x0, h, &k3);
-        let k4 = self.derivative(t + h, &x3, &self.forces(t + h, &x3));
+        self.evaluate_out_of_line::<T>(t + h, &x3, &mut scratch, &mut k4);
         for j in 0..NX {
             self.x[j] = (h / 6.0).mul_add((k1[j] + k4[j]) + 2.0 * (k2[j] + k3[j]), x0[j]);
         }
@@ -386,17 +390,23 @@ impl Plant {
             }
         }
         self.apply_holds();
-        self.refresh_forces();
+        self.refresh_forces_with::<T>();
     }
 
     /// New anchors where the state has moved away from them, then the forces
-    /// and the mechanics at the present state.
-    #[inline(always)]
+    /// and the derivative at the present state.
     fn refresh_forces(&mut self) {
+        self.refresh_forces_with::<Portable>();
+    }
+
+    #[inline(always)]
+    fn refresh_forces_with<T: Tier>(&mut self) {
         let stations = self.stations_at(self.t, &self.x);
         self.refresh_anchors(&stations);
-        self.forces_now = self.laws(&self.x, &stations);
-        self.mechanics_now = self.mechanics(self.t, &self.x, &self.forces_now);
+        let (mut forces, mut dx) = (Forces::default(), [0.0; NX]);
+        self.evaluate_out_of_line::<T>(self.t, &self.x, &mut forces, &mut dx);
+        self.forces_now = forces;
+        self.derivative_now = dx;
     }
 
     fn coil_is_freewheeling(&self, i: usize) -> bool {
@@ -599,12 +609,35 @@ impl Plant {
         (voltage, rate)
     }
 
-    /// The state derivative at time `t` given the magnets' forces there.
+    /// [`Self::evaluate`] called out of line, compiled for the tier `T` the
+    /// caller runs in.
     #[inline(always)]
-    fn derivative(&self, t: f64, x: &StateVec, f: &Forces) -> StateVec {
-        let mut dx = self.mechanics(t, x, f);
-        dx[CURRENT..].copy_from_slice(&self.coils(f).1[..MAGNETS]);
-        dx
+    fn evaluate_out_of_line<T: Tier>(
+        &self,
+        t: f64,
+        x: &StateVec,
+        forces: &mut Forces,
+        dx: &mut StateVec,
+    ) {
+        let work = Evaluate {
+            plant: self,
+            t,
+            x,
+            forces,
+            dx,
+        };
+        // SAFETY: the callers run in tier `T` (Advance, or Portable).
+        unsafe { T::run(work) }
+    }
+
+    /// One evaluation of the model at time `t` and state `x` (anchors as
+    /// they are): the magnets' forces and the state derivative, the coils
+    /// under the present step's [`CoilDrive`]. Each RK4 step takes four.
+    #[inline(always)]
+    fn evaluate(&self, t: f64, x: &StateVec, forces: &mut Forces, dx: &mut StateVec) {
+        *forces = self.forces(t, x);
+        *dx = self.mechanics(t, x, forces);
+        dx[CURRENT..].copy_from_slice(&self.coils(forces).1[..MAGNETS]);
     }
 
     /// The rates and accelerations of the coordinates (the derivative but
@@ -677,7 +710,7 @@ impl Plant {
     #[inline(always)]
     fn update_truth(&mut self) {
         let (voltage, _) = self.coils(&self.forces_now);
-        let dx = &self.mechanics_now;
+        let dx = &self.derivative_now;
         // Each station's vertical acceleration (the output matrix of
         // `stations_at` on the accelerations), all lanes at once.
         let (l, a) = (&self.layout, &dx[NQ..2 * NQ]);
@@ -726,43 +759,34 @@ impl Plant {
     }
 }
 
-/// A piece of hot-path work for [`vectorized`]: `run` and everything it
-/// calls must be `#[inline(always)]`, so that all of it is compiled for the
-/// instruction set `vectorized` picks.
-pub(crate) trait HotPath {
-    type Output;
-    fn run(self) -> Self::Output;
-}
-
-/// Runs `work` compiled for AVX2 and FMA (four f64 per instruction, a
-/// multiply-add in one) when the CPU has them, else as built. Both bring the
-/// same IEEE operations in the same order: Rust never fuses a multiply and
-/// an add nor reorders a sum by itself, and the hot path's `mul_add`s round
-/// once either way (the FMA instruction, or libm's exact `fma` as built). So
-/// both give the same bits; `avx2_and_portable_steps_agree_bit_for_bit` holds
-/// the plant to that.
-#[inline(always)]
-pub(crate) fn vectorized<W: HotPath>(work: W) -> W::Output {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn with_avx2<W: HotPath>(work: W) -> W::Output {
-            work.run()
-        }
-        // SAFETY: the CPU has AVX2 and FMA, checked on the line above.
-        return unsafe { with_avx2(work) };
-    }
-    work.run()
-}
-
 /// One control period of the plant, as hot-path work.
 struct Advance<'a>(&'a mut Plant);
 
 impl HotPath for Advance<'_> {
     type Output = ();
     #[inline(always)]
-    fn run(self) {
-        self.0.advance_portable();
+    fn run<T: Tier>(self) {
+        self.0.advance_with::<T>();
+    }
+}
+
+/// One evaluation of the model ([`Plant::evaluate`]) as hot-path work. Each
+/// RK4 step takes four, so it is called out of line (one copy of its code,
+/// not four inlined): the step's code then stays small enough for the
+/// CPU's instruction caches, which the fully inlined step overflowed.
+struct Evaluate<'a> {
+    plant: &'a Plant,
+    t: f64,
+    x: &'a StateVec,
+    forces: &'a mut Forces,
+    dx: &'a mut StateVec,
+}
+
+impl HotPath for Evaluate<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run<T: Tier>(self) {
+        self.plant.evaluate(self.t, self.x, self.forces, self.dx);
     }
 }
 
@@ -801,6 +825,7 @@ fn axpy(x: &StateVec, a: f64, k: &StateVec) -> StateVec {
 mod tests {
     use super::*;
     use crate::disturbance::{GapVariation, LateralRelease};
+    use crate::isa::TierId;
     use crate::model::StaggerLayout;
     use maglev_calibration::BogieParams;
 
@@ -877,21 +902,32 @@ mod tests {
     }
 
     #[test]
-    fn avx2_and_portable_steps_agree_bit_for_bit() {
-        let (mut dispatched, mut portable) = (busy_plant(), busy_plant());
-        for step in 0..2000 {
+    fn every_tier_steps_as_the_portable_build_bit_for_bit() {
+        for tier in TierId::ALL {
+            let (mut tiered, mut portable) = (busy_plant(), busy_plant());
+            for step in 0..2000 {
+                if tier.run(Advance(&mut tiered)).is_none() {
+                    eprintln!("this CPU lacks {tier:?}: not compared");
+                    break;
+                }
+                portable.advance_with::<Portable>();
+                let (a, b) = (tiered.truth(), portable.truth());
+                let bits = |t: &Truth| -> Vec<u64> {
+                    t.magnets
+                        .iter()
+                        .flat_map(|m| {
+                            [m.gap_m, m.current_a, m.force_z_n, m.force_y_n, m.accel_m_s2]
+                        })
+                        .chain([t.position.heave, t.position.lateral, t.position.modal[0]])
+                        .map(f64::to_bits)
+                        .collect()
+                };
+                assert_eq!(bits(a), bits(b), "{tier:?} parts at step {step}");
+            }
+        }
+        let mut dispatched = busy_plant();
+        for _ in 0..2000 {
             dispatched.advance();
-            portable.advance_portable();
-            let (a, b) = (dispatched.truth(), portable.truth());
-            let bits = |t: &Truth| -> Vec<u64> {
-                t.magnets
-                    .iter()
-                    .flat_map(|m| [m.gap_m, m.current_a, m.force_z_n, m.force_y_n, m.accel_m_s2])
-                    .chain([t.position.heave, t.position.lateral, t.position.modal[0]])
-                    .map(f64::to_bits)
-                    .collect()
-            };
-            assert_eq!(bits(a), bits(b), "the two builds part at step {step}");
         }
         // The run did move: the released bogie swings and the coils follow their commands.
         let end = dispatched.truth();

@@ -197,10 +197,10 @@ impl SensorSet {
 /// One scan of the sensors, as hot-path work.
 struct Sample<'a>(&'a mut SensorChain, &'a Truth);
 
-impl crate::plant::HotPath for Sample<'_> {
+impl crate::isa::HotPath for Sample<'_> {
     type Output = [f64; CHANNELS];
     #[inline(always)]
-    fn run(self) -> [f64; CHANNELS] {
+    fn run<T: crate::isa::Tier>(self) -> [f64; CHANNELS] {
         self.0.sample_portable(self.1)
     }
 }
@@ -252,7 +252,7 @@ impl SensorChain {
     /// Samples the sensors: every channel's volts at the ADC, in channel order
     /// gap 1-6, lateral 1-2, Hall 1-6, accel 1-6, monitor 1-6.
     pub fn sample(&mut self, truth: &Truth) -> [f64; CHANNELS] {
-        crate::plant::vectorized(Sample(self, truth))
+        crate::isa::vectorized(Sample(self, truth))
     }
 
     #[inline(always)]
@@ -296,25 +296,32 @@ impl SensorChain {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::isa::TierId;
 
     #[test]
-    fn avx2_and_portable_scans_agree_bit_for_bit() {
+    fn every_tier_scans_as_the_portable_build_bit_for_bit() {
         let p = BogieParams::odu_bogie().expect("parameter file");
         let set = SensorSet::with_errors(&p, &SensorErrors::typical(3));
-        let (mut dispatched, mut portable) =
-            (SensorChain::new(&p, set, 11), SensorChain::new(&p, set, 11));
-        let mut truth = Truth::default();
-        for k in 0..500 {
-            let phase = k as f64 * 0.05;
-            for (i, m) in truth.magnets.iter_mut().enumerate() {
-                m.gap_m = 0.010 + 0.004 * (phase + i as f64).sin();
-                m.flux_density_t = 0.5 + 0.2 * (phase * 0.7 + i as f64).cos();
-                m.accel_m_s2 = 3.0 * (phase * 1.3).sin();
-                m.current_a = 12.0 + 5.0 * (phase * 0.4 + i as f64).sin();
+        for tier in TierId::ALL {
+            let (mut tiered, mut portable) =
+                (SensorChain::new(&p, set, 11), SensorChain::new(&p, set, 11));
+            let mut truth = Truth::default();
+            for k in 0..500 {
+                let phase = k as f64 * 0.05;
+                for (i, m) in truth.magnets.iter_mut().enumerate() {
+                    m.gap_m = 0.010 + 0.004 * (phase + i as f64).sin();
+                    m.flux_density_t = 0.5 + 0.2 * (phase * 0.7 + i as f64).cos();
+                    m.accel_m_s2 = 3.0 * (phase * 1.3).sin();
+                    m.current_a = 12.0 + 5.0 * (phase * 0.4 + i as f64).sin();
+                }
+                truth.position.lateral = 0.004 * (phase * 0.2).sin();
+                let Some(a) = tier.run(Sample(&mut tiered, &truth)) else {
+                    eprintln!("this CPU lacks {tier:?}: not compared");
+                    break;
+                };
+                let b = portable.sample_portable(&truth);
+                assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "{tier:?}, scan {k}");
             }
-            truth.position.lateral = 0.004 * (phase * 0.2).sin();
-            let (a, b) = (dispatched.sample(&truth), portable.sample_portable(&truth));
-            assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "scan {k}");
         }
     }
 }
