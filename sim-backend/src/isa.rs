@@ -118,7 +118,8 @@ impl TierId {
     #[inline(always)]
     pub(crate) fn run<W: HotPath>(self, work: W) -> Option<W::Output> {
         // SAFETY: the CPU has the tier's instruction set, checked first.
-        self.available().then(|| unsafe { self.run_unchecked(work) })
+        self.available()
+            .then(|| unsafe { self.run_unchecked(work) })
     }
 
     /// # Safety
