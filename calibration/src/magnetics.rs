@@ -38,7 +38,8 @@ pub struct MagnetModel {
 /// How far (relative gap change, and change of y/z) [`MagnetModel::at_near`]
 /// expands around an anchor before it evaluates exactly.
 pub const ANCHOR_REACH: f64 = 1e-2;
-/// How far an anchor may fall behind before a user should take a new one.
+/// How far an anchor may fall behind (a point's [`PointBank::anchor_distance`])
+/// before a user should take a new one.
 pub const ANCHOR_REFRESH: f64 = 1e-3;
 
 /// `ln(1 + x)` for |x| <= 1e-2 by its series to x^6 (error below 2e-15),
@@ -203,6 +204,9 @@ pub struct PointBank<const N: usize> {
     pub epsilon: [f64; N],
     pub bracket_over_gap: [f64; N],
     pub inductance_h: [f64; N],
+    /// How far each point lies from its anchor: the largest of the series'
+    /// small arguments (beyond [`ANCHOR_REACH`] the point was evaluated exactly).
+    pub anchor_distance: [f64; N],
 }
 
 impl<const N: usize> PointBank<N> {
@@ -357,6 +361,7 @@ impl MagnetModel {
             epsilon: [0.0; N],
             bracket_over_gap: [0.0; N],
             inductance_h: [0.0; N],
+            anchor_distance: [0.0; N],
         };
         let mut distance = [0.0; N];
         for i in 0..N {
@@ -372,17 +377,8 @@ impl MagnetModel {
                 }
             }
         }
+        bank.anchor_distance = distance;
         bank
-    }
-
-    /// How far (z, y) has moved from `anchor`: the relative gap change or
-    /// the change of y/z, whichever is larger. Above [`ANCHOR_REFRESH`] a new
-    /// anchor should serve the steps to come.
-    #[inline(always)]
-    pub fn anchor_staleness(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> f64 {
-        let r = (gap_m - a.terms.gap_m) * a.terms.inv_gap;
-        let dw = lateral_m / gap_m - a.terms.w;
-        larger(r.abs(), dw.abs())
     }
 
     /// Every law's gap- and offset-dependent factor from the terms.

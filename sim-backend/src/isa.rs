@@ -81,6 +81,7 @@ pub(crate) enum TierId {
 }
 
 impl TierId {
+    #[cfg(test)]
     pub(crate) const ALL: [TierId; 3] = [TierId::Portable, TierId::Avx2, TierId::Avx512];
 
     /// Whether this CPU has the tier's instruction set (std caches the answer).
@@ -115,7 +116,7 @@ impl TierId {
     }
 
     /// Runs `work` compiled for this tier; `None` when the CPU lacks it.
-    #[inline(always)]
+    #[cfg(test)]
     pub(crate) fn run<W: HotPath>(self, work: W) -> Option<W::Output> {
         // SAFETY: the CPU has the tier's instruction set, checked first.
         self.available()

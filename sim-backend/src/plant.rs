@@ -137,15 +137,14 @@ pub struct Plant {
     inputs: PlantInputs,
     truth: Truth,
     contacts: ContactLog,
-    /// The magnets' forces at the present state, valid until it changes.
-    forces_now: Forces,
+    /// The magnets' forces and the state derivative at the present state,
+    /// valid until it changes. The derivative's mechanical part (rates and
+    /// accelerations) does not depend on the inputs, so it serves both the
+    /// truth and the next step's first stage, whose coil part is worked out
+    /// anew under that step's inputs.
+    now: Evaluation,
     /// What each amplifier does over the present step (see [`CoilDrive`]).
     drive: CoilDrive,
-    /// The state derivative at the present state and forces. Its mechanical
-    /// part (rates and accelerations) does not depend on the inputs, so it
-    /// serves both the truth and the next step's first stage, whose coil
-    /// part is worked out anew under that step's inputs.
-    derivative_now: StateVec,
     /// Where each magnet's laws were last evaluated exactly; evaluations in
     /// between expand around it (MagnetModel::points_near), which keeps the
     /// transcendental functions off the hot path.
@@ -232,6 +231,8 @@ struct Forces {
     /// 1 / L: the coils multiply (it waits on the stations only, so the
     /// division runs beside the force laws, not after them).
     inv_inductance_per_h: [f64; LANES],
+    /// How far each magnet's state lies from its anchor (see `refresh_anchors`).
+    anchor_distance: [f64; LANES],
 }
 
 impl Plant {
@@ -262,15 +263,15 @@ impl Plant {
             inputs: PlantInputs::default(),
             truth: Truth::default(),
             contacts: ContactLog::default(),
-            forces_now: Forces::default(),
+            now: Evaluation::default(),
             drive: CoilDrive::default(),
-            derivative_now: [0.0; NX],
             anchors: AnchorBank::filled(&first_anchor),
             coil_open: [false; MAGNETS],
         };
         plant.apply_holds();
         if levitated {
-            plant.refresh_anchors(&plant.stations_at(plant.t, &plant.x));
+            // Anchors at the start, for the iteration.
+            plant.refresh_forces();
             plant.settle_flexible_modes();
         }
         plant.refresh_forces();
@@ -285,7 +286,8 @@ impl Plant {
     fn settle_flexible_modes(&mut self) {
         for _ in 0..50 {
             let forces = self.forces(self.t, &self.x);
-            let dx = self.mechanics(self.t, &self.x, &forces);
+            let mut dx = [0.0; NX];
+            self.mechanics(self.t, &self.x, &forces, &mut dx);
             for k in 0..self.model.modes {
                 let w2 = self.model.mode_omega_rad_s[k].powi(2);
                 self.x[5 + k] += dx[NQ + 5 + k] / w2;
@@ -360,16 +362,14 @@ impl Plant {
         self.drive = self.coil_drive();
         // The first stage's forces and mechanics are the present ones
         // (refresh_forces has them); only the coils see the new inputs.
-        let mut k1 = self.derivative_now;
-        k1[CURRENT..].copy_from_slice(&self.coils(&self.forces_now).1[..MAGNETS]);
-        let mut scratch = Forces::default();
-        let (mut k2, mut k3, mut k4) = ([0.0; NX], [0.0; NX], [0.0; NX]);
+        let mut k1 = self.now.dx;
+        k1[CURRENT..].copy_from_slice(&self.coils(&self.now.forces).1[..MAGNETS]);
         let x1 = axpy(&x0, 0.5 * h, &k1);
-        self.evaluate_out_of_line::<T>(t + 0.5 * h, &x1, &mut scratch, &mut k2);
+        let k2 = self.derivative_out_of_line::<T>(t + 0.5 * h, &x1);
         let x2 = axpy(&x0, 0.5 * h, &k2);
-        self.evaluate_out_of_line::<T>(t + 0.5 * h, &x2, &mut scratch, &mut k3);
+        let k3 = self.derivative_out_of_line::<T>(t + 0.5 * h, &x2);
         let x3 = axpy(&x0, h, &k3);
-        self.evaluate_out_of_line::<T>(t + h, &x3, &mut scratch, &mut k4);
+        let k4 = self.derivative_out_of_line::<T>(t + h, &x3);
         for j in 0..NX {
             self.x[j] = (h / 6.0).mul_add((k1[j] + k4[j]) + 2.0 * (k2[j] + k3[j]), x0[j]);
         }
@@ -393,20 +393,16 @@ impl Plant {
         self.refresh_forces_with::<T>();
     }
 
-    /// New anchors where the state has moved away from them, then the forces
-    /// and the derivative at the present state.
+    /// The forces and the derivative at the present state, then new anchors
+    /// where it has moved away from them.
     fn refresh_forces(&mut self) {
         self.refresh_forces_with::<Portable>();
     }
 
     #[inline(always)]
     fn refresh_forces_with<T: Tier>(&mut self) {
-        let stations = self.stations_at(self.t, &self.x);
-        self.refresh_anchors(&stations);
-        let (mut forces, mut dx) = (Forces::default(), [0.0; NX]);
-        self.evaluate_out_of_line::<T>(self.t, &self.x, &mut forces, &mut dx);
-        self.forces_now = forces;
-        self.derivative_now = dx;
+        self.now = self.evaluate_out_of_line::<T>(self.t, &self.x);
+        self.refresh_anchors();
     }
 
     fn coil_is_freewheeling(&self, i: usize) -> bool {
@@ -419,7 +415,7 @@ impl Plant {
     /// current has at the start of the step, for the whole step.
     #[inline(always)]
     fn coil_drive(&self) -> CoilDrive {
-        let bus = self.model.bus_voltage_v;
+        let m = &self.model;
         let mut d = CoilDrive::default();
         for i in 0..MAGNETS {
             let current = self.x[CURRENT + i];
@@ -429,9 +425,12 @@ impl Plant {
                 current.signum()
             };
             d.command_a[i] = self.inputs.current_command_a[i];
-            d.enabled[i] = self.inputs.amplifier_enabled[i];
-            d.open[i] = self.coil_open[i];
-            d.freewheel_v[i] = -bus * sign;
+            if self.inputs.amplifier_enabled[i] {
+                d.gain_v_per_a[i] = m.amplifier_gain_v_per_a;
+            } else {
+                d.freewheel_v[i] = -m.bus_voltage_v * sign;
+            }
+            d.conducts[i] = if self.coil_open[i] { 0.0 } else { 1.0 };
         }
         d
     }
@@ -447,23 +446,18 @@ impl Plant {
         }
     }
 
-    /// Takes a new anchor for each magnet whose state has moved away from its own.
+    /// Takes a new anchor for each magnet whose present state lies too far
+    /// from its own (the present evaluation stays valid: its series reach
+    /// farther). One test for all magnets; most steps need no new anchor.
     #[inline(always)]
-    fn refresh_anchors(&mut self, s: &Stations) {
-        let mm = &self.model.magnet;
-        let mut law_gap_m = [0.0; LANES];
-        let mut staleness = [0.0; LANES];
-        for i in 0..LANES {
-            law_gap_m[i] = s.gap_m[i].max(self.model.force_floor_gap_m);
-            staleness[i] =
-                mm.anchor_staleness(&self.anchors.get(i), law_gap_m[i], s.lateral_offset_m[i]);
-        }
-        // One test for all magnets; most steps need no new anchor.
-        if farthest(&staleness) > ANCHOR_REFRESH {
+    fn refresh_anchors(&mut self) {
+        let f = &self.now.forces;
+        if farthest(&f.anchor_distance) > ANCHOR_REFRESH {
             for i in 0..LANES {
-                if staleness[i] > ANCHOR_REFRESH {
-                    self.anchors
-                        .set(i, &mm.anchor(law_gap_m[i], s.lateral_offset_m[i]));
+                if f.anchor_distance[i] > ANCHOR_REFRESH {
+                    let law_gap_m = larger(f.gap_m[i], self.model.force_floor_gap_m);
+                    let anchor = self.model.magnet.anchor(law_gap_m, f.lateral_offset_m[i]);
+                    self.anchors.set(i, &anchor);
                 }
             }
         }
@@ -510,7 +504,7 @@ impl Plant {
         let (gap_m, gap_rate_m_s) = (s.gap_m, s.gap_rate_m_s);
         let mut law_gap_m = [0.0; LANES];
         for i in 0..LANES {
-            law_gap_m[i] = gap_m[i].max(m.force_floor_gap_m);
+            law_gap_m[i] = larger(gap_m[i], m.force_floor_gap_m);
         }
         let points = mm.points_near(&self.anchors, &law_gap_m, &s.lateral_offset_m);
         // Every array is filled lane by lane in straight loops, and the
@@ -547,19 +541,25 @@ impl Plant {
                 .skid_stiffness_n_per_m
                 .mul_add(gap - m.resting_gap_m, m.skid_damping_n_s_per_m * rate);
             let rail = (-m.rail_stiffness_n_per_m).mul_add(gap, -m.rail_damping_n_s_per_m * rate);
+            // Each a single select (a nested one would stop the vectorizer).
+            let (skid_pushes_n, rail_pushes_n) = (larger(skid, 0.0), larger(rail, 0.0));
             let skid_up_n = if gap > m.resting_gap_m {
-                skid.max(0.0)
+                skid_pushes_n
             } else {
                 0.0
             };
-            let rail_down_n = if gap < 0.0 { rail.max(0.0) } else { 0.0 };
+            let rail_down_n = if gap < 0.0 { rail_pushes_n } else { 0.0 };
             down_force_n[i] = rail_down_n - skid_up_n - lift_n[i];
             // A bearing skid resists sliding across the rail: regularized
             // Coulomb friction, viscous up to mu N (N its normal force).
             let friction_limit_n = m.skid_friction_coefficient * skid_up_n;
-            skid_friction_n[i] = (-m.skid_friction_damping_n_s_per_m * s.lateral_rate_m_s[i])
-                .max(-friction_limit_n)
-                .min(friction_limit_n);
+            skid_friction_n[i] = smaller(
+                larger(
+                    -m.skid_friction_damping_n_s_per_m * s.lateral_rate_m_s[i],
+                    -friction_limit_n,
+                ),
+                friction_limit_n,
+            );
         }
         Forces {
             gap_m,
@@ -573,13 +573,14 @@ impl Plant {
             down_force_n,
             flux_density_t,
             inductance_h: points.inductance_h,
+            anchor_distance: points.anchor_distance,
             inv_inductance_per_h,
         }
     }
 
     /// The voltage each amplifier puts on its coil, and each coil current's
-    /// rate, under the present step's [`CoilDrive`] (all lanes, selects only:
-    /// one straight vectorized pass).
+    /// rate, under the present step's [`CoilDrive`] (all lanes, arithmetic
+    /// only: one straight vectorized pass).
     #[inline(always)]
     fn coils(&self, f: &Forces) -> ([f64; LANES], [f64; LANES]) {
         let m = &self.model;
@@ -592,19 +593,18 @@ impl Plant {
         let bus = m.bus_voltage_v;
         for i in 0..LANES {
             let current = f.current_a[i];
-            let driven = (m.amplifier_gain_v_per_a * (d.command_a[i] - current))
-                .max(-bus)
-                .min(bus);
-            voltage[i] = if d.enabled[i] {
-                driven
-            } else {
-                d.freewheel_v[i]
-            };
+            // Enabled, the amplifier drives (gain 0 and no freewheel
+            // voltage otherwise): exactly one of the two terms is nonzero.
+            let driven = smaller(
+                larger(d.gain_v_per_a[i] * (d.command_a[i] - current), -bus),
+                bus,
+            );
+            voltage[i] = driven + d.freewheel_v[i];
             // Eq. 4.22 with the sign of ERRATA.md: L dI/dt = V - R I + L I z'/z.
             let r = (-m.coil_resistance_ohm).mul_add(current, voltage[i])
                 * f.inv_inductance_per_h[i]
                 + current * (f.gap_rate_m_s[i] * f.inv_law_gap[i]);
-            rate[i] = if d.open[i] { 0.0 } else { r };
+            rate[i] = r * d.conducts[i];
         }
         (voltage, rate)
     }
@@ -612,38 +612,38 @@ impl Plant {
     /// [`Self::evaluate`] called out of line, compiled for the tier `T` the
     /// caller runs in.
     #[inline(always)]
-    fn evaluate_out_of_line<T: Tier>(
-        &self,
-        t: f64,
-        x: &StateVec,
-        forces: &mut Forces,
-        dx: &mut StateVec,
-    ) {
-        let work = Evaluate {
-            plant: self,
-            t,
-            x,
-            forces,
-            dx,
-        };
+    fn evaluate_out_of_line<T: Tier>(&self, t: f64, x: &StateVec) -> Evaluation {
         // SAFETY: the callers run in tier `T` (Advance, or Portable).
-        unsafe { T::run(work) }
+        unsafe { T::run(Evaluate { plant: self, t, x }) }
+    }
+
+    /// The derivative alone of [`Self::evaluate_out_of_line`] (what an RK4
+    /// stage needs: its forces stay inside, not copied out).
+    #[inline(always)]
+    fn derivative_out_of_line<T: Tier>(&self, t: f64, x: &StateVec) -> StateVec {
+        // SAFETY: the callers run in tier `T` (Advance).
+        unsafe { T::run(Derivative { plant: self, t, x }) }
     }
 
     /// One evaluation of the model at time `t` and state `x` (anchors as
     /// they are): the magnets' forces and the state derivative, the coils
     /// under the present step's [`CoilDrive`]. Each RK4 step takes four.
     #[inline(always)]
-    fn evaluate(&self, t: f64, x: &StateVec, forces: &mut Forces, dx: &mut StateVec) {
-        *forces = self.forces(t, x);
-        *dx = self.mechanics(t, x, forces);
-        dx[CURRENT..].copy_from_slice(&self.coils(forces).1[..MAGNETS]);
+    fn evaluate(&self, t: f64, x: &StateVec) -> Evaluation {
+        // Built in place in a local (which nothing else can reach, so the
+        // loops writing it vectorize), returned straight into the caller's.
+        let forces = self.forces(t, x);
+        let mut dx = [0.0; NX];
+        self.mechanics(t, x, &forces, &mut dx);
+        dx[CURRENT..].copy_from_slice(&self.coils(&forces).1[..MAGNETS]);
+        Evaluation { forces, dx }
     }
 
     /// The rates and accelerations of the coordinates (the derivative but
-    /// for the coil currents) at time `t` given the magnets' forces there.
+    /// for the coil currents) at time `t` given the magnets' forces there,
+    /// written into `dx` (its coil part left as it was).
     #[inline(always)]
-    fn mechanics(&self, t: f64, x: &StateVec, f: &Forces) -> StateVec {
+    fn mechanics(&self, t: f64, x: &StateVec, f: &Forces, dx: &mut StateVec) {
         let m = &self.model;
         let d = &self.config.disturbances;
         let mass = m.mass_kg + d.payload_kg(t);
@@ -668,7 +668,6 @@ impl Plant {
         let lateral_f = ((fl[0] + fl[1]) + (fl[2] + fl[3])) + ((fl[4] + fl[5]) + d.wind_force_n(t));
         let yaw_t = (x_m[0].mul_add(fl[0], x_m[1] * fl[1]) + x_m[2].mul_add(fl[2], x_m[3] * fl[3]))
             + x_m[4].mul_add(fl[4], x_m[5] * fl[5]);
-        let mut dx = [0.0; NX];
         dx[..NQ].copy_from_slice(&x[NQ..2 * NQ]);
         let (inv_mass, inv_inertia) = (1.0 / mass, &self.layout.inv_inertia);
         dx[NQ] = down[0] * inv_mass;
@@ -680,6 +679,8 @@ impl Plant {
         } else {
             dx[3] = 0.0;
             dx[4] = 0.0;
+            dx[NQ + 3] = 0.0;
+            dx[NQ + 4] = 0.0;
         }
         let zeta = m.mode_damping_ratio;
         for k in 0..MAX_MODES {
@@ -689,7 +690,6 @@ impl Plant {
             dx[NQ + 5 + k] =
                 (-w * w).mul_add(x[5 + k], (-2.0 * zeta * w).mul_add(x[NQ + 5 + k], modal_f));
         }
-        dx
     }
 
     fn coords(x: &StateVec, offset: usize) -> Coords {
@@ -709,8 +709,8 @@ impl Plant {
     /// scan, so it is not built aside and copied).
     #[inline(always)]
     fn update_truth(&mut self) {
-        let (voltage, _) = self.coils(&self.forces_now);
-        let dx = &self.derivative_now;
+        let (voltage, _) = self.coils(&self.now.forces);
+        let dx = &self.now.dx;
         // Each station's vertical acceleration (the output matrix of
         // `stations_at` on the accelerations), all lanes at once.
         let (l, a) = (&self.layout, &dx[NQ..2 * NQ]);
@@ -722,7 +722,7 @@ impl Plant {
                     + ms[2][i].mul_add(a[7], ms[3][i] * a[8]));
         }
         let (f, m, d, t) = (
-            &self.forces_now,
+            &self.now.forces,
             &self.model,
             &self.config.disturbances,
             self.t,
@@ -778,15 +778,48 @@ struct Evaluate<'a> {
     plant: &'a Plant,
     t: f64,
     x: &'a StateVec,
-    forces: &'a mut Forces,
-    dx: &'a mut StateVec,
 }
 
 impl HotPath for Evaluate<'_> {
-    type Output = ();
+    type Output = Evaluation;
     #[inline(always)]
-    fn run<T: Tier>(self) {
-        self.plant.evaluate(self.t, self.x, self.forces, self.dx);
+    fn run<T: Tier>(self) -> Evaluation {
+        #[inline(always)]
+        fn go(plant: &Plant, t: f64, x: &StateVec) -> Evaluation {
+            plant.evaluate(t, x)
+        }
+        go(self.plant, self.t, self.x)
+    }
+}
+
+/// The derivative of one evaluation of the model as hot-path work.
+struct Derivative<'a> {
+    plant: &'a Plant,
+    t: f64,
+    x: &'a StateVec,
+}
+
+impl HotPath for Derivative<'_> {
+    type Output = StateVec;
+    #[inline(always)]
+    fn run<T: Tier>(self) -> StateVec {
+        self.plant.evaluate(self.t, self.x).dx
+    }
+}
+
+/// What one evaluation of the model gives.
+#[derive(Debug, Clone, Copy)]
+struct Evaluation {
+    forces: Forces,
+    dx: StateVec,
+}
+
+impl Default for Evaluation {
+    fn default() -> Self {
+        Self {
+            forces: Forces::default(),
+            dx: [0.0; NX],
+        }
     }
 }
 
@@ -795,11 +828,12 @@ impl HotPath for Evaluate<'_> {
 #[derive(Debug, Clone, Copy, Default)]
 struct CoilDrive {
     command_a: [f64; LANES],
-    enabled: [bool; LANES],
-    /// Open coil circuits (fault injection): no current changes.
-    open: [bool; LANES],
-    /// The voltage a disabled amplifier's freewheeling coil sees.
+    /// The amplifier's gain K_A (Eq. 4.21) when it is enabled, else 0.
+    gain_v_per_a: [f64; LANES],
+    /// The voltage a disabled amplifier's freewheeling coil sees (0 when enabled).
     freewheel_v: [f64; LANES],
+    /// 1, or 0 for an open coil circuit (fault injection): no current changes.
+    conducts: [f64; LANES],
 }
 
 /// Every magnet's place in the state: see [`Plant::stations_at`].
@@ -810,6 +844,27 @@ struct Stations {
     /// Offset from the rail's centre line, stagger included.
     lateral_offset_m: [f64; LANES],
     lateral_rate_m_s: [f64; LANES],
+}
+
+/// The larger of two values as one machine max (`f64::max` also weighs
+/// NaNs, three instructions a lane; a NaN state is NaN whichever way).
+#[inline(always)]
+fn larger(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// The smaller of two values as one machine min (see [`larger`]).
+#[inline(always)]
+fn smaller(a: f64, b: f64) -> f64 {
+    if a < b {
+        a
+    } else {
+        b
+    }
 }
 
 #[inline(always)]
