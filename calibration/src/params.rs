@@ -639,6 +639,12 @@ impl BogieParams {
             "must be between 2 and 24",
         );
         c.interval("sensors.adc_range_v", s.adc_range_v);
+        c.require(
+            s.adc_range_v[0] <= 0.0 && s.adc_range_v[1] >= 0.0,
+            "sensors.adc_range_v",
+            format!("{:?}", s.adc_range_v),
+            "must include 0 V (a DAQ's input ranges do)",
+        );
         c.interval("sensors.gap_sensor.range_m", s.gap_sensor.range_m);
         c.interval("sensors.gap_sensor.output_v", s.gap_sensor.output_v);
         c.non_negative("sensors.gap_sensor.noise_rms_m", s.gap_sensor.noise_rms_m);

@@ -59,11 +59,29 @@ impl AdcRange {
     /// The converter with its constants worked out, for many conversions.
     pub fn quantizer(&self) -> Quantizer {
         let step_v = self.step_v();
+        let top_code = self.max_code() as f64;
+        // The rounding errors `Quantizer::quantize` must outweigh, in codes
+        // (u = 2^-53, the unit roundoff): under 3.5 u (top + 2) in the code
+        // it computes, u (range + max(|min|, |max|)) / step in a level. Its
+        // nudge, 8 u (top + 1) (1 + max(|min|, |max|) / range), is more.
+        let largest_v = self.min_v.abs().max(self.max_v.abs());
+        let range_v = self.max_v - self.min_v;
+        let nudge = 4.0 * f64::EPSILON * (top_code + 1.0) * (1.0 + largest_v / range_v);
+        // A range that includes 0 V (as the parameter file's validation
+        // demands) keeps the nudge below 1e-7 at 24 bits.
+        assert!(
+            nudge < 0.25,
+            "an ADC range [{}, {}] V at {} bits is too narrow for its offset",
+            self.min_v,
+            self.max_v,
+            self.bits
+        );
         Quantizer {
             min_v: self.min_v,
             step_v,
             codes_per_v: 1.0 / step_v,
-            top_code: self.max_code() as f64,
+            top_code,
+            nudge,
         }
     }
 
@@ -87,33 +105,44 @@ pub struct Quantizer {
     step_v: f64,
     codes_per_v: f64,
     top_code: f64,
+    /// Added to the computed code before it is rounded: more than its
+    /// rounding errors and a level's, in codes (see [`AdcRange::quantizer`]).
+    nudge: f64,
 }
 
+/// Adding and subtracting 1.5 * 2^52 rounds a float of magnitude below 2^51
+/// to a whole number (to nearest, ties to even).
+const ROUND_TO_WHOLE: f64 = 1.5 * (1u64 << 52) as f64;
+
 impl Quantizer {
-    /// See [`AdcRange::quantize`]. Inlined across crates: the simulated
-    /// sensor chain quantizes 26 channels a scan in its hot loop.
+    /// See [`AdcRange::quantize`]: the highest code whose level, computed as
+    /// returned, is not above the input (the bottom code below the range).
+    /// Inlined across crates: the simulated sensor chain quantizes its
+    /// channels a scan in its hot loop, where all of this vectorizes (no
+    /// float to integer cast, no `floor`, which is a libm call on baseline
+    /// x86-64, and clamps written as the compares that SIMD max/min are).
     #[inline(always)]
     pub fn quantize(&self, volts: f64) -> f64 {
-        // Clamped to [0, top] first (a NaN to 0). `floor` and the selects of
-        // the settling below keep a loop of conversions vectorized (a float
-        // to integer cast is scalar on AVX2); on baseline x86-64 `floor` is a
-        // libm call, but the simulator's hot path runs compiled for AVX2.
-        let code = ((volts - self.min_v) * self.codes_per_v)
-            .max(0.0)
-            .min(self.top_code)
-            .floor();
-        // The product can land a hair below an exact level (which would make
-        // quantize(quantize(v)) one code lower): settle on the highest code
-        // whose level, computed as returned, is not above the input.
-        let up = (code < self.top_code) & (self.level_v(code + 1.0) <= volts);
-        let down = (code > 0.0) & (self.level_v(code) > volts);
-        let code = if up {
-            code + 1.0
-        } else if down {
+        // The input's place on the code scale less 1/2, nudged up by more
+        // than the rounding errors of this and of a level, and clamped to
+        // [0, top] (a NaN to 0): to the nearest whole number it is the
+        // answer or the code above it.
+        let code = (volts - self.min_v).mul_add(self.codes_per_v, self.nudge - 0.5);
+        let code = if code > 0.0 { code } else { 0.0 };
+        let code = if code < self.top_code {
+            code
+        } else {
+            self.top_code
+        };
+        let code = (code + ROUND_TO_WHOLE) - ROUND_TO_WHOLE;
+        // Settle: the code below when this code's level is above the input
+        // (never below code 0).
+        let code = if self.level_v(code) > volts {
             code - 1.0
         } else {
             code
         };
+        let code = if code > 0.0 { code } else { 0.0 };
         self.level_v(code)
     }
 

@@ -59,14 +59,19 @@ impl SensorCurve {
 
     #[inline(always)]
     pub fn volts(&self, si: f64) -> f64 {
-        let [c0, c1, c2, c3] = self.coefficients_v;
-        si.mul_add(si.mul_add(si.mul_add(c3, c2), c1), c0)
+        cubic(si, self.coefficients_v)
     }
 
     /// dV/dq at q = 0 (for scaling noise from SI to volts).
     fn gain_v_per_si(&self) -> f64 {
         self.coefficients_v[1]
     }
+}
+
+/// `sum c[k] q^k` (k = 0..3) by Horner's rule in fused multiply-adds.
+#[inline(always)]
+fn cubic(q: f64, [c0, c1, c2, c3]: [f64; 4]) -> f64 {
+    q.mul_add(q.mul_add(q.mul_add(c3, c2), c1), c0)
 }
 
 /// Number of simulated analog channels: 6 gaps, 2 lasers, 6 Hall, 6 accelerometers, 6 monitors.
@@ -205,26 +210,39 @@ impl crate::isa::HotPath for Sample<'_> {
     }
 }
 
-/// The channels padded to a whole number of AVX2 registers for the filter
-/// (the extra lanes filter zeros).
-const FILTER_LANES: usize = CHANNELS.div_ceil(4) * 4;
+/// The lanes every stage runs on: the channels padded to a whole number of
+/// AVX-512 registers (the extra lanes have zero curves and noise).
+const LANES: usize = CHANNELS.div_ceil(8) * 8;
 
 /// The analog front end: from the true state to one scan of volts.
 #[derive(Debug, Clone)]
 pub struct SensorChain {
-    set: SensorSet,
+    /// The sensors' curves, coefficient by coefficient across the lanes.
+    curve: [[f64; LANES]; 4],
+    noise_rms_v: [f64; LANES],
+    lateral_x_m: [f64; 2],
     filter: Butterworth,
-    state: FilterBank<FILTER_LANES>,
+    state: FilterBank<LANES>,
     adc: Quantizer,
-    noise: GaussianLanes<FILTER_LANES>,
+    noise: GaussianLanes<{ LANES / 2 }>,
     settled: bool,
 }
 
 impl SensorChain {
     pub fn new(p: &BogieParams, set: SensorSet, seed: u64) -> Self {
         let aa = &p.sensors.anti_alias_filter;
+        let mut curve = [[0.0; LANES]; 4];
+        let mut noise_rms_v = [0.0; LANES];
+        for c in 0..CHANNELS {
+            for (k, coefficients) in curve.iter_mut().enumerate() {
+                coefficients[c] = set.curve[c].coefficients_v[k];
+            }
+            noise_rms_v[c] = set.noise_rms_v[c];
+        }
         Self {
-            set,
+            curve,
+            noise_rms_v,
+            lateral_x_m: set.lateral_x_m,
             filter: Butterworth::low_pass(aa.order, aa.cutoff_hz, p.sensors.sample_rate_hz),
             state: FilterBank::default(),
             adc: AdcRange::from_params(p).quantizer(),
@@ -233,10 +251,10 @@ impl SensorChain {
         }
     }
 
-    /// The physical quantity every channel senses.
+    /// The physical quantity every lane senses (0 on the extra lanes).
     #[inline(always)]
-    fn quantities(&self, truth: &Truth) -> [f64; CHANNELS] {
-        let mut q = [0.0; CHANNELS];
+    fn quantities(&self, truth: &Truth) -> [f64; LANES] {
+        let mut q = [0.0; LANES];
         for (i, m) in truth.magnets.iter().enumerate() {
             q[GAP + i] = m.gap_m;
             q[HALL + i] = m.flux_density_t;
@@ -244,7 +262,7 @@ impl SensorChain {
             q[MONITOR + i] = m.current_a;
         }
         for j in 0..2 {
-            q[LATERAL + j] = truth.position.lateral + truth.position.yaw * self.set.lateral_x_m[j];
+            q[LATERAL + j] = truth.position.lateral + truth.position.yaw * self.lateral_x_m[j];
         }
         q
     }
@@ -258,25 +276,27 @@ impl SensorChain {
     #[inline(always)]
     fn sample_portable(&mut self, truth: &Truth) -> [f64; CHANNELS] {
         let q = self.quantities(truth);
-        let mut lanes = [0.0; FILTER_LANES];
-        for c in 0..CHANNELS {
-            lanes[c] = self.set.curve[c].volts(q[c]);
+        // Each sensor's curve (as `SensorCurve::volts`).
+        let [c0, c1, c2, c3] = &self.curve;
+        let mut volts = [0.0; LANES];
+        for l in 0..LANES {
+            volts[l] = cubic(q[l], [c0[l], c1[l], c2[l], c3[l]]);
         }
         if !self.settled {
-            self.state = FilterBank::settled_at(&self.filter, &lanes);
+            self.state = FilterBank::settled_at(&self.filter, &volts);
             self.settled = true;
         }
-        self.state.filter(&self.filter, &mut lanes);
-        let mut volts = [0.0; CHANNELS];
-        volts.copy_from_slice(&lanes[..CHANNELS]);
-        // One standard normal draw per channel, all lanes at once.
+        self.state.filter(&self.filter, &mut volts);
+        // One standard normal draw per lane, all lanes at once.
         let noise = self.noise.draw();
+        let noise = noise.as_flattened();
+        let mut scan = [0.0; CHANNELS];
         for c in 0..CHANNELS {
-            volts[c] = self
+            scan[c] = self
                 .adc
-                .quantize(self.set.noise_rms_v[c].mul_add(noise[c], volts[c]));
+                .quantize(self.noise_rms_v[c].mul_add(noise[c], volts[c]));
         }
-        volts
+        scan
     }
 
     /// Places sampled volts into a scan in the channel map's order.
@@ -320,7 +340,11 @@ mod tests {
                     break;
                 };
                 let b = portable.sample_portable(&truth);
-                assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "{tier:?}, scan {k}");
+                assert_eq!(
+                    a.map(f64::to_bits),
+                    b.map(f64::to_bits),
+                    "{tier:?}, scan {k}"
+                );
             }
         }
     }
