@@ -235,11 +235,13 @@ pub struct Line {
 
 impl Line {
     /// Whether the signal is asserted in the raw word `bits`.
+    #[inline]
     pub fn is_asserted(&self, bits: u32) -> bool {
         (bits >> self.bit & 1 == 1) == self.active_high
     }
 
     /// Drives the signal asserted or not into the raw word `bits`.
+    #[inline]
     pub fn drive(&self, bits: &mut u32, asserted: bool) {
         let high = asserted == self.active_high;
         if high {

@@ -153,6 +153,7 @@ impl Quantizer {
     }
 }
 
+#[inline]
 fn in_band(band: [f64; 2], volts: f64) -> Result<f64, OutOfBand> {
     if volts.is_finite() && volts >= band[0] && volts <= band[1] {
         Ok(volts)
@@ -183,6 +184,7 @@ impl LinearSensor {
         }
     }
 
+    #[inline]
     pub fn to_si(&self, volts: f64) -> Result<f64, OutOfBand> {
         in_band(self.band_v, volts).map(|v| self.offset_si + self.gain_si_per_v * v)
     }
@@ -220,6 +222,7 @@ impl GapSensor {
     }
 
     /// The polynomial at `volts`, without the band check.
+    #[inline]
     pub fn eval_m(&self, volts: f64) -> f64 {
         self.coeffs_m
             .iter()
@@ -227,6 +230,7 @@ impl GapSensor {
             .fold(0.0, |acc, c| acc * volts + c)
     }
 
+    #[inline]
     pub fn to_si(&self, volts: f64) -> Result<f64, OutOfBand> {
         in_band(self.band_v, volts).map(|v| self.eval_m(v))
     }
@@ -267,6 +271,7 @@ impl CurrentCommand {
         }
     }
 
+    #[inline]
     pub fn to_volts(&self, current_a: f64) -> f64 {
         let v = (current_a - self.offset_a) * self.volts_per_a;
         if v.is_finite() {
@@ -277,6 +282,7 @@ impl CurrentCommand {
     }
 
     /// The current a command voltage asks for.
+    #[inline]
     pub fn to_amps(&self, volts: f64) -> f64 {
         self.offset_a + volts / self.volts_per_a
     }

@@ -9,6 +9,8 @@
 //! exact `fma`). So every tier gives the same bits; the plant's and the
 //! sensor chain's tests hold each tier the CPU has to that.
 
+use std::sync::OnceLock;
+
 /// A piece of hot-path work. `run` and everything it calls must be
 /// `#[inline(always)]` (but for other hot-path work it starts through
 /// [`Tier::run`]), so that all of it is compiled for the tier `T`.
@@ -103,16 +105,19 @@ impl TierId {
         }
     }
 
-    /// The widest tier this CPU has.
+    /// The widest tier this CPU has (found once).
     #[inline(always)]
     pub(crate) fn best() -> TierId {
-        if TierId::Avx512.available() {
-            TierId::Avx512
-        } else if TierId::Avx2.available() {
-            TierId::Avx2
-        } else {
-            TierId::Portable
-        }
+        static BEST: OnceLock<TierId> = OnceLock::new();
+        *BEST.get_or_init(|| {
+            if TierId::Avx512.available() {
+                TierId::Avx512
+            } else if TierId::Avx2.available() {
+                TierId::Avx2
+            } else {
+                TierId::Portable
+            }
+        })
     }
 
     /// Runs `work` compiled for this tier; `None` when the CPU lacks it.
