@@ -38,41 +38,41 @@ impl Tier for Portable {
     }
 }
 
-/// AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-pub(crate) struct Avx2;
+/// An x86-64 tier: its work compiled with `target_feature(enable = ...)`.
+macro_rules! x86_tier {
+    ($(#[$doc:meta])* $name:ident, $features:literal) => {
+        $(#[$doc])*
+        #[cfg(target_arch = "x86_64")]
+        pub(crate) struct $name;
 
-#[cfg(target_arch = "x86_64")]
-impl Tier for Avx2 {
-    #[inline(always)]
-    unsafe fn run<W: HotPath>(work: W) -> W::Output {
-        #[target_feature(enable = "avx2,fma")]
-        #[inline(never)]
-        fn compiled<W: HotPath>(work: W) -> W::Output {
-            work.run::<Avx2>()
+        #[cfg(target_arch = "x86_64")]
+        impl Tier for $name {
+            #[inline(always)]
+            unsafe fn run<W: HotPath>(work: W) -> W::Output {
+                #[target_feature(enable = $features)]
+                #[inline(never)]
+                fn compiled<W: HotPath>(work: W) -> W::Output {
+                    work.run::<$name>()
+                }
+                // SAFETY: the caller vouches for the tier's instruction set.
+                unsafe { compiled(work) }
+            }
         }
-        // SAFETY: the caller vouches for AVX2 and FMA.
-        unsafe { compiled(work) }
-    }
+    };
 }
 
-/// AVX-512 (foundation, and the 256- and 128-bit forms of its instructions) with AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-pub(crate) struct Avx512;
+x86_tier!(
+    /// AVX2 and FMA.
+    Avx2,
+    "avx2,fma"
+);
 
-#[cfg(target_arch = "x86_64")]
-impl Tier for Avx512 {
-    #[inline(always)]
-    unsafe fn run<W: HotPath>(work: W) -> W::Output {
-        #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
-        #[inline(never)]
-        fn compiled<W: HotPath>(work: W) -> W::Output {
-            work.run::<Avx512>()
-        }
-        // SAFETY: the caller vouches for AVX-512F/VL, AVX2 and FMA.
-        unsafe { compiled(work) }
-    }
-}
+x86_tier!(
+    /// AVX-512 (foundation, and the 256- and 128-bit forms of its
+    /// instructions) with AVX2 and FMA.
+    Avx512,
+    "avx2,fma,avx512f,avx512vl"
+);
 
 /// The tiers by name, to choose one at run time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -622,7 +622,7 @@ impl Plant {
     #[inline(always)]
     fn derivative_out_of_line<T: Tier>(&self, t: f64, x: &StateVec) -> StateVec {
         // SAFETY: the callers run in tier `T` (Advance).
-        unsafe { T::run(Derivative { plant: self, t, x }) }
+        unsafe { T::run(Derivative(Evaluate { plant: self, t, x })) }
     }
 
     /// One evaluation of the model at time `t` and state `x` (anchors as
@@ -784,26 +784,19 @@ impl HotPath for Evaluate<'_> {
     type Output = Evaluation;
     #[inline(always)]
     fn run<T: Tier>(self) -> Evaluation {
-        #[inline(always)]
-        fn go(plant: &Plant, t: f64, x: &StateVec) -> Evaluation {
-            plant.evaluate(t, x)
-        }
-        go(self.plant, self.t, self.x)
+        self.plant.evaluate(self.t, self.x)
     }
 }
 
-/// The derivative of one evaluation of the model as hot-path work.
-struct Derivative<'a> {
-    plant: &'a Plant,
-    t: f64,
-    x: &'a StateVec,
-}
+/// Only the derivative of an [`Evaluate`]: what an RK4 stage needs (its
+/// forces stay inside, not copied out).
+struct Derivative<'a>(Evaluate<'a>);
 
 impl HotPath for Derivative<'_> {
     type Output = StateVec;
     #[inline(always)]
     fn run<T: Tier>(self) -> StateVec {
-        self.plant.evaluate(self.t, self.x).dx
+        self.0.run::<T>().dx
     }
 }
 
