@@ -80,11 +80,22 @@ fn saturation_series(r8: f64) -> f64 {
     (1275.0 / 32768.0 * r2).mul_add(r2, mid.mul_add(r2, low))
 }
 
-/// The larger of two distances, as one machine max (no NaN handling: a NaN
-/// state gives NaN terms whichever way it is then judged).
+/// The larger of two values as one machine max (`f64::max` also weighs
+/// NaNs, three instructions a vector lane; a NaN state gives NaN terms
+/// whichever way it is then judged). For hot loops that must vectorize.
 #[inline(always)]
-fn larger(a: f64, b: f64) -> f64 {
+pub fn larger(a: f64, b: f64) -> f64 {
     if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// The smaller of two values as one machine min (see [`larger`]).
+#[inline(always)]
+pub fn smaller(a: f64, b: f64) -> f64 {
+    if a < b {
         a
     } else {
         b

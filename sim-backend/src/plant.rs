@@ -7,7 +7,7 @@
 //! rail. Integrated with classical RK4 at a fixed step, inputs held over each
 //! control period (zero-order hold, as the DAQ's outputs are).
 
-use maglev_calibration::magnetics::{farthest, AnchorBank, ANCHOR_REFRESH};
+use maglev_calibration::magnetics::{farthest, larger, smaller, AnchorBank, ANCHOR_REFRESH};
 
 use crate::disturbance::Disturbances;
 use crate::isa::{vectorized, HotPath, Portable, Tier};
@@ -594,7 +594,7 @@ impl Plant {
         for i in 0..LANES {
             let current = f.current_a[i];
             // Enabled, the amplifier drives (gain 0 and no freewheel
-            // voltage otherwise): exactly one of the two terms is nonzero.
+            // voltage otherwise): at most one of the two terms is nonzero.
             let driven = smaller(
                 larger(d.gain_v_per_a[i] * (d.command_a[i] - current), -bus),
                 bus,
@@ -837,27 +837,6 @@ struct Stations {
     /// Offset from the rail's centre line, stagger included.
     lateral_offset_m: [f64; LANES],
     lateral_rate_m_s: [f64; LANES],
-}
-
-/// The larger of two values as one machine max (`f64::max` also weighs
-/// NaNs, three instructions a lane; a NaN state is NaN whichever way).
-#[inline(always)]
-fn larger(a: f64, b: f64) -> f64 {
-    if a > b {
-        a
-    } else {
-        b
-    }
-}
-
-/// The smaller of two values as one machine min (see [`larger`]).
-#[inline(always)]
-fn smaller(a: f64, b: f64) -> f64 {
-    if a < b {
-        a
-    } else {
-        b
-    }
 }
 
 #[inline(always)]
