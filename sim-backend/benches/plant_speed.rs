@@ -12,7 +12,7 @@
 //!
 //! It also says where the time goes: the plant alone, replaying the inputs a
 //! closed-loop run gave it (so the same trajectory, the same work), the
-//! sensor chain alone on that run's truths, and the rest (the `SimDaq` glue
+//! sensor chain alone on what that run's sensors saw, and the rest (the `SimDaq` glue
 //! and this feedback).
 
 use std::time::Instant;
@@ -21,7 +21,7 @@ use maglev_calibration::BogieParams;
 use maglev_drivers::{ChannelMap, CurrentCommand, Daq, InputScan, OutputFrame, SensorModels};
 use maglev_sim::{
     BogieModel, Disturbances, Drive, InitialState, Pacing, Plant, PlantConfig, PlantInputs,
-    SensorChain, SensorSet, SimDaq, StaggerLayout, Truth, MAGNETS,
+    SensedState, SensorChain, SensorSet, SimDaq, StaggerLayout, MAGNETS,
 };
 
 const SIMULATED_S: f64 = 1.0;
@@ -31,7 +31,7 @@ struct Run {
     currents_a: Vec<[f64; MAGNETS]>,
     /// What the plant held after each tick's write, and its truth before it.
     inputs: Vec<PlantInputs>,
-    truths: Vec<Truth>,
+    sensed: Vec<SensedState>,
     wall_s: f64,
 }
 
@@ -100,14 +100,14 @@ fn run(
         gaps_m: Vec::with_capacity(ticks),
         currents_a: Vec::with_capacity(ticks),
         inputs: Vec::with_capacity(ticks),
-        truths: Vec::with_capacity(ticks),
+        sensed: Vec::with_capacity(ticks),
         wall_s: 0.0,
     };
     let start = Instant::now();
     for _ in 0..ticks {
         daq.read_scan(&mut scan).expect("sim read");
         if record {
-            result.truths.push(*daq.plant().truth());
+            result.sensed.push(*daq.plant().sensed());
         }
         for i in 0..MAGNETS {
             let gap = match feedback {
@@ -154,19 +154,19 @@ fn plant_alone_s(p: &BogieParams, recorded: &Run) -> f64 {
     let wall_s = start.elapsed().as_secs_f64();
     // The replay took the recorded path (so it did the same work).
     assert_eq!(
-        plant.truth(),
-        recorded.truths.last().expect("a recorded run")
+        plant.sensed(),
+        recorded.sensed.last().expect("a recorded run")
     );
     wall_s
 }
 
-/// Seconds the sensor chain alone takes to sample `recorded`'s truths.
+/// Seconds the sensor chain alone takes to sample what `recorded`'s sensors saw.
 fn sensors_alone_s(p: &BogieParams, recorded: &Run) -> f64 {
     let mut sensors = sensor_chain(p);
     let mut checksum = 0.0;
     let start = Instant::now();
-    for truth in &recorded.truths {
-        checksum += sensors.sample(truth)[0];
+    for sensed in &recorded.sensed {
+        checksum += sensors.sample(sensed)[0];
     }
     let wall_s = start.elapsed().as_secs_f64();
     assert!(checksum.is_finite());
@@ -175,6 +175,42 @@ fn sensors_alone_s(p: &BogieParams, recorded: &Run) -> f64 {
 
 fn best_of_five(mut time_s: impl FnMut() -> f64) -> f64 {
     (0..5).map(|_| time_s()).fold(f64::INFINITY, f64::min)
+}
+
+/// The core's clock (GHz) while the benchmark runs, from a chain of
+/// dependent 64-bit multiplications (three cycles each on every x86-64 core
+/// since 2011; a chain of additions would not do: newer cores fold
+/// immediate additions at renaming). This host's clock moves by up to 2x
+/// from hour to hour, and the speed with it.
+#[cfg(target_arch = "x86_64")]
+fn core_clock_ghz() -> Option<f64> {
+    const LOOPS: u64 = 10_000_000;
+    const CHAIN: u64 = 8;
+    let time_s = || {
+        let start = Instant::now();
+        let (mut x, odd) = (1u64, std::hint::black_box(0x9e37_79b9_7f4a_7c15u64));
+        for _ in 0..LOOPS {
+            // SAFETY: register arithmetic only.
+            unsafe {
+                std::arch::asm!(
+                    "imul {x}, {m}", "imul {x}, {m}", "imul {x}, {m}", "imul {x}, {m}",
+                    "imul {x}, {m}", "imul {x}, {m}", "imul {x}, {m}", "imul {x}, {m}",
+                    x = inout(reg) x,
+                    m = in(reg) odd,
+                    options(pure, nomem, nostack),
+                );
+            }
+        }
+        // An odd product is never zero: the chain ran.
+        assert_ne!(std::hint::black_box(x), 0);
+        start.elapsed().as_secs_f64()
+    };
+    Some(3.0 * (CHAIN * LOOPS) as f64 / best_of_five(time_s) / 1e9)
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn core_clock_ghz() -> Option<f64> {
+    None
 }
 
 fn largest_relative_deviation(a: &[[f64; MAGNETS]], b: &[[f64; MAGNETS]]) -> f64 {
@@ -213,6 +249,13 @@ fn main() {
         "  speed: {speed:.0}x real time ({:.3} us per scan)   goal: >= 200x",
         best_wall_s / scans * 1e6
     );
+    if let Some(ghz) = core_clock_ghz() {
+        println!(
+            "  core clock {ghz:.2} GHz (a dependent multiply chain): {:.0} cycles per scan; 200x at this clock needs {:.0}",
+            best_wall_s / scans * ghz * 1e9,
+            ghz * 1e9 / (200.0 * p.sensors.sample_rate_hz)
+        );
+    }
     println!(
         "  ns per scan: plant {:.0}, sensor chain {:.0}, the rest (SimDaq glue, feedback) {:.0}",
         plant_s / scans * 1e9,

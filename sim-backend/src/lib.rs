@@ -19,6 +19,8 @@ pub mod sim_daq;
 pub use disturbance::Disturbances;
 pub use faults::{FaultSchedule, InjectedFault, SafetyLog, ScheduledFault, SensorKind};
 pub use model::{BogieModel, Coords, StaggerLayout, MAGNETS};
-pub use plant::{Drive, InitialState, MagnetTruth, Plant, PlantConfig, PlantInputs, Truth};
+pub use plant::{
+    Drive, InitialState, MagnetTruth, Plant, PlantConfig, PlantInputs, SensedState, Truth,
+};
 pub use sensors::{SensorChain, SensorErrors, SensorSet};
 pub use sim_daq::{BenchInputs, Pacing, RestingBench, SimDaq};

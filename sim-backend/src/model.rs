@@ -144,6 +144,11 @@ impl BogieModel {
     pub fn skid_static_compression_m(&self) -> f64 {
         self.mass_kg * self.gravity_m_s2 / MAGNETS as f64 / self.skid_stiffness_n_per_m
     }
+
+    /// Whether a station at `gap_m` bears on its landing skid (past the resting gap).
+    pub fn on_skid(&self, gap_m: f64) -> bool {
+        gap_m > self.resting_gap_m
+    }
 }
 
 /// Values of the generalized coordinates (or of their rates, or accelerations).

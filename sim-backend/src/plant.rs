@@ -7,6 +7,8 @@
 //! rail. Integrated with classical RK4 at a fixed step, inputs held over each
 //! control period (zero-order hold, as the DAQ's outputs are).
 
+use std::cell::OnceCell;
+
 use maglev_calibration::magnetics::{farthest, larger, smaller, AnchorBank, ANCHOR_REFRESH};
 
 use crate::disturbance::Disturbances;
@@ -118,6 +120,22 @@ pub struct Truth {
     pub wind_force_n: f64,
 }
 
+/// What the bench's sensors and its skid log read every scan: the magnets'
+/// quantities as arrays, and the bogie's lateral place (the lasers'
+/// readings follow from it). A cheap view of the present state; the whole
+/// [`Truth`] is built only when asked for.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SensedState {
+    pub gap_m: [f64; MAGNETS],
+    pub gap_rate_m_s: [f64; MAGNETS],
+    pub flux_density_t: [f64; MAGNETS],
+    /// Vertical acceleration of each station (m/s^2, down +), gravity excluded.
+    pub accel_m_s2: [f64; MAGNETS],
+    pub current_a: [f64; MAGNETS],
+    pub lateral_m: f64,
+    pub yaw_rad: f64,
+}
+
 /// Counts of contact events since the start.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ContactLog {
@@ -135,8 +153,14 @@ pub struct Plant {
     x: StateVec,
     t: f64,
     inputs: PlantInputs,
-    truth: Truth,
+    /// The truth at the present state, built on first request after each
+    /// step (most scans read only [`Plant::sensed`]).
+    truth: OnceCell<Truth>,
     contacts: ContactLog,
+    /// Which magnets were on the rail at the end of the last step.
+    on_rail: [bool; MAGNETS],
+    /// What the sensors see now, worked out with each step.
+    sensed: SensedState,
     /// The magnets' forces and the state derivative at the present state,
     /// valid until it changes. The derivative's mechanical part (rates and
     /// accelerations) does not depend on the inputs, so it serves both the
@@ -261,8 +285,10 @@ impl Plant {
             x,
             t: 0.0,
             inputs: PlantInputs::default(),
-            truth: Truth::default(),
+            truth: OnceCell::new(),
             contacts: ContactLog::default(),
+            on_rail: [false; MAGNETS],
+            sensed: SensedState::default(),
             now: Evaluation::default(),
             drive: CoilDrive::default(),
             anchors: AnchorBank::filled(&first_anchor),
@@ -275,7 +301,7 @@ impl Plant {
             plant.settle_flexible_modes();
         }
         plant.refresh_forces();
-        plant.update_truth();
+        plant.stepped();
         plant
     }
 
@@ -307,8 +333,14 @@ impl Plant {
         self.t
     }
 
+    /// The true state of the bogie now (built on the first call after a step).
     pub fn truth(&self) -> &Truth {
-        &self.truth
+        self.truth.get_or_init(|| self.build_truth())
+    }
+
+    /// The part of the present state the sensors read (see [`SensedState`]).
+    pub fn sensed(&self) -> &SensedState {
+        &self.sensed
     }
 
     pub fn contacts(&self) -> &ContactLog {
@@ -322,7 +354,7 @@ impl Plant {
         if open {
             self.x[CURRENT + i] = 0.0;
             self.refresh_forces();
-            self.update_truth();
+            self.stepped();
         }
     }
 
@@ -335,6 +367,9 @@ impl Plant {
     pub fn set_inputs(&mut self, inputs: &PlantInputs) {
         self.inputs = *inputs;
         if self.config.drive == Drive::IdealCurrent {
+            // The truth stays the last step's: the new currents act from
+            // the next step's first stage on.
+            self.truth();
             self.x[CURRENT..].copy_from_slice(&inputs.current_command_a);
             // The next step's first stage starts from the forces at these currents.
             self.refresh_forces();
@@ -352,7 +387,7 @@ impl Plant {
         for _ in 0..self.config.substeps {
             self.rk4_step::<T>(h);
         }
-        self.update_truth();
+        self.stepped();
     }
 
     #[inline(always)]
@@ -705,15 +740,39 @@ impl Plant {
         c
     }
 
-    /// The truth at the present state, written in place (it is read every
-    /// scan, so it is not built aside and copied).
+    /// After a step: the old truth is gone, what the sensors see is worked
+    /// out (in the caller's tier), and new rail contacts are counted.
     #[inline(always)]
-    fn update_truth(&mut self) {
-        let (voltage, _) = self.coils(&self.now.forces);
-        let dx = &self.now.dx;
-        // Each station's vertical acceleration (the output matrix of
-        // `stations_at` on the accelerations), all lanes at once.
-        let (l, a) = (&self.layout, &dx[NQ..2 * NQ]);
+    fn stepped(&mut self) {
+        self.truth.take();
+        let f = &self.now.forces;
+        let accel = self.station_accelerations();
+        let six = |lanes: &[f64; LANES]| -> [f64; MAGNETS] { std::array::from_fn(|i| lanes[i]) };
+        self.sensed = SensedState {
+            gap_m: six(&f.gap_m),
+            gap_rate_m_s: six(&f.gap_rate_m_s),
+            flux_density_t: six(&f.flux_density_t),
+            accel_m_s2: six(&accel),
+            current_a: six(&f.current_a),
+            lateral_m: self.x[3],
+            yaw_rad: self.x[4],
+        };
+        let gap_m = &self.now.forces.gap_m;
+        for i in 0..MAGNETS {
+            let on_rail = gap_m[i] < 0.0;
+            if on_rail && !self.on_rail[i] {
+                self.contacts.rail_contacts[i] += 1;
+                self.contacts.first_rail_contact_s.get_or_insert(self.t);
+            }
+            self.on_rail[i] = on_rail;
+        }
+    }
+
+    /// Each station's vertical acceleration (the output matrix of
+    /// `stations_at` on the accelerations), all lanes at once.
+    #[inline(always)]
+    fn station_accelerations(&self) -> [f64; LANES] {
+        let (l, a) = (&self.layout, &self.now.dx[NQ..2 * NQ]);
         let mut accel_m_s2 = [0.0; LANES];
         for i in 0..LANES {
             let ms = &l.mode_shape;
@@ -721,23 +780,28 @@ impl Plant {
                 + (ms[0][i].mul_add(a[5], ms[1][i] * a[6])
                     + ms[2][i].mul_add(a[7], ms[3][i] * a[8]));
         }
-        let (f, m, d, t) = (
+        accel_m_s2
+    }
+
+    /// The truth at the present state.
+    fn build_truth(&self) -> Truth {
+        let (voltage, _) = self.coils(&self.now.forces);
+        let accel_m_s2 = self.sensed.accel_m_s2;
+        let (f, m, d, t, dx) = (
             &self.now.forces,
             &self.model,
             &self.config.disturbances,
             self.t,
+            &self.now.dx,
         );
-        let truth = &mut self.truth;
-        truth.time_s = t;
-        truth.position = Self::coords(&self.x, 0);
-        truth.velocity = Self::coords(&self.x, NQ);
-        truth.acceleration = Self::coords(dx, NQ);
-        truth.rail_m = d.rail_m(t).0;
-        truth.wind_force_n = d.wind_force_n(t);
-        for i in 0..MAGNETS {
-            let on_rail = f.gap_m[i] < 0.0;
-            let was_on_rail = truth.magnets[i].on_rail;
-            truth.magnets[i] = MagnetTruth {
+        Truth {
+            time_s: t,
+            position: Self::coords(&self.x, 0),
+            velocity: Self::coords(&self.x, NQ),
+            acceleration: Self::coords(dx, NQ),
+            rail_m: d.rail_m(t).0,
+            wind_force_n: d.wind_force_n(t),
+            magnets: std::array::from_fn(|i| MagnetTruth {
                 gap_m: f.gap_m[i],
                 gap_rate_m_s: f.gap_rate_m_s[i],
                 lateral_offset_m: f.lateral_offset_m[i],
@@ -748,13 +812,9 @@ impl Plant {
                 coil_voltage_v: voltage[i],
                 inductance_h: f.inductance_h[i],
                 accel_m_s2: accel_m_s2[i],
-                on_skid: f.gap_m[i] > m.resting_gap_m,
-                on_rail,
-            };
-            if on_rail && !was_on_rail {
-                self.contacts.rail_contacts[i] += 1;
-                self.contacts.first_rail_contact_s.get_or_insert(t);
-            }
+                on_skid: m.on_skid(f.gap_m[i]),
+                on_rail: self.on_rail[i],
+            }),
         }
     }
 }

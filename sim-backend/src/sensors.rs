@@ -14,7 +14,7 @@ use crate::noise::GaussianLanes;
 
 use crate::butterworth::{Butterworth, FilterBank};
 use crate::model::MAGNETS;
-use crate::plant::Truth;
+use crate::plant::SensedState;
 
 /// A sensor's true response: `volts = sum c[k] q^k` (k = 0..3) in its quantity q.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -200,7 +200,7 @@ impl SensorSet {
 }
 
 /// One scan of the sensors, as hot-path work.
-struct Sample<'a>(&'a mut SensorChain, &'a Truth);
+struct Sample<'a>(&'a mut SensorChain, &'a SensedState);
 
 impl crate::isa::HotPath for Sample<'_> {
     type Output = [f64; CHANNELS];
@@ -253,29 +253,27 @@ impl SensorChain {
 
     /// The physical quantity every lane senses (0 on the extra lanes).
     #[inline(always)]
-    fn quantities(&self, truth: &Truth) -> [f64; LANES] {
+    fn quantities(&self, s: &SensedState) -> [f64; LANES] {
         let mut q = [0.0; LANES];
-        for (i, m) in truth.magnets.iter().enumerate() {
-            q[GAP + i] = m.gap_m;
-            q[HALL + i] = m.flux_density_t;
-            q[ACCEL + i] = m.accel_m_s2;
-            q[MONITOR + i] = m.current_a;
-        }
+        q[GAP..GAP + MAGNETS].copy_from_slice(&s.gap_m);
+        q[HALL..HALL + MAGNETS].copy_from_slice(&s.flux_density_t);
+        q[ACCEL..ACCEL + MAGNETS].copy_from_slice(&s.accel_m_s2);
+        q[MONITOR..MONITOR + MAGNETS].copy_from_slice(&s.current_a);
         for j in 0..2 {
-            q[LATERAL + j] = truth.position.lateral + truth.position.yaw * self.lateral_x_m[j];
+            q[LATERAL + j] = s.lateral_m + s.yaw_rad * self.lateral_x_m[j];
         }
         q
     }
 
     /// Samples the sensors: every channel's volts at the ADC, in channel order
     /// gap 1-6, lateral 1-2, Hall 1-6, accel 1-6, monitor 1-6.
-    pub fn sample(&mut self, truth: &Truth) -> [f64; CHANNELS] {
-        crate::isa::vectorized(Sample(self, truth))
+    pub fn sample(&mut self, sensed: &SensedState) -> [f64; CHANNELS] {
+        crate::isa::vectorized(Sample(self, sensed))
     }
 
     #[inline(always)]
-    fn sample_portable(&mut self, truth: &Truth) -> [f64; CHANNELS] {
-        let q = self.quantities(truth);
+    fn sample_portable(&mut self, sensed: &SensedState) -> [f64; CHANNELS] {
+        let q = self.quantities(sensed);
         // Each sensor's curve (as `SensorCurve::volts`).
         let [c0, c1, c2, c3] = &self.curve;
         let mut volts = [0.0; LANES];
@@ -325,21 +323,21 @@ mod tests {
         for tier in TierId::ALL {
             let (mut tiered, mut portable) =
                 (SensorChain::new(&p, set, 11), SensorChain::new(&p, set, 11));
-            let mut truth = Truth::default();
+            let mut sensed = SensedState::default();
             for k in 0..500 {
                 let phase = k as f64 * 0.05;
-                for (i, m) in truth.magnets.iter_mut().enumerate() {
-                    m.gap_m = 0.010 + 0.004 * (phase + i as f64).sin();
-                    m.flux_density_t = 0.5 + 0.2 * (phase * 0.7 + i as f64).cos();
-                    m.accel_m_s2 = 3.0 * (phase * 1.3).sin();
-                    m.current_a = 12.0 + 5.0 * (phase * 0.4 + i as f64).sin();
+                for i in 0..MAGNETS {
+                    sensed.gap_m[i] = 0.010 + 0.004 * (phase + i as f64).sin();
+                    sensed.flux_density_t[i] = 0.5 + 0.2 * (phase * 0.7 + i as f64).cos();
+                    sensed.accel_m_s2[i] = 3.0 * (phase * 1.3).sin();
+                    sensed.current_a[i] = 12.0 + 5.0 * (phase * 0.4 + i as f64).sin();
                 }
-                truth.position.lateral = 0.004 * (phase * 0.2).sin();
-                let Some(a) = tier.run(Sample(&mut tiered, &truth)) else {
+                sensed.lateral_m = 0.004 * (phase * 0.2).sin();
+                let Some(a) = tier.run(Sample(&mut tiered, &sensed)) else {
                     eprintln!("this CPU lacks {tier:?}: not compared");
                     break;
                 };
-                let b = portable.sample_portable(&truth);
+                let b = portable.sample_portable(&sensed);
                 assert_eq!(
                     a.map(f64::to_bits),
                     b.map(f64::to_bits),

@@ -266,14 +266,16 @@ impl SimDaq {
                 self.plant.set_inputs(&inputs);
             }
         }
-        for (i, m) in self.plant.truth().magnets.iter().enumerate() {
-            if m.on_skid && !self.on_skid[i] {
-                let v = m.gap_rate_m_s.abs();
+        let (s, model) = (self.plant.sensed(), self.plant.model());
+        for i in 0..MAGNETS {
+            let on_skid = model.on_skid(s.gap_m[i]);
+            if on_skid && !self.on_skid[i] {
+                let v = s.gap_rate_m_s[i].abs();
                 self.safety.touchdown_speed_m_s[i] = self.safety.touchdown_speed_m_s[i].max(v);
                 self.safety.touchdown_s[i] = Some(now);
             }
-            self.on_skid[i] = m.on_skid;
-            self.safety.final_gap_m[i] = m.gap_m;
+            self.on_skid[i] = on_skid;
+            self.safety.final_gap_m[i] = s.gap_m[i];
         }
     }
 
@@ -352,7 +354,7 @@ impl Daq for SimDaq {
             self.wait_for_scan_time();
         }
         self.scans += 1;
-        let mut volts = self.sensors.sample(self.plant.truth());
+        let mut volts = self.sensors.sample(self.plant.sensed());
         if self.next_fault > 0 {
             self.corrupt(&mut volts);
         }
