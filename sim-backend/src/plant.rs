@@ -311,9 +311,10 @@ impl Plant {
     /// start then does not ring the modes.
     fn settle_flexible_modes(&mut self) {
         for _ in 0..50 {
-            let forces = self.forces(self.t, &self.x);
+            let ev = self.evaluator();
+            let forces = ev.forces(self.t, &self.x);
             let mut dx = [0.0; NX];
-            self.mechanics(self.t, &self.x, &forces, &mut dx);
+            ev.mechanics(self.t, &self.x, &forces, &mut dx);
             for k in 0..self.model.modes {
                 let w2 = self.model.mode_omega_rad_s[k].powi(2);
                 self.x[5 + k] += dx[NQ + 5 + k] / w2;
@@ -398,7 +399,7 @@ impl Plant {
         // The first stage's forces and mechanics are the present ones
         // (refresh_forces has them); only the coils see the new inputs.
         let mut k1 = self.now.dx;
-        k1[CURRENT..].copy_from_slice(&self.coils(&self.now.forces).1[..MAGNETS]);
+        k1[CURRENT..].copy_from_slice(&self.evaluator().coils(&self.now.forces).1[..MAGNETS]);
         let x1 = axpy(&x0, 0.5 * h, &k1);
         let k2 = self.derivative_out_of_line::<T>(t + 0.5 * h, &x1);
         let x2 = axpy(&x0, 0.5 * h, &k2);
@@ -436,8 +437,66 @@ impl Plant {
 
     #[inline(always)]
     fn refresh_forces_with<T: Tier>(&mut self) {
-        self.now = self.evaluate_out_of_line::<T>(self.t, &self.x);
+        // The evaluator borrows the fields it reads, the evaluation is written
+        // into `now` (a field apart).
+        let Self {
+            model,
+            config,
+            layout,
+            anchors,
+            drive,
+            t,
+            x,
+            now,
+            ..
+        } = self;
+        let evaluator = Evaluator {
+            model,
+            config,
+            layout,
+            anchors,
+            drive,
+        };
+        let (t, x, out) = (*t, &*x, now);
+        // SAFETY: the callers run in tier `T` (Advance, or Portable).
+        unsafe {
+            T::run(Evaluate {
+                evaluator,
+                t,
+                x,
+                out,
+            })
+        };
         self.refresh_anchors();
+    }
+
+    /// What an evaluation of the model reads (see [`Evaluator`]).
+    #[inline(always)]
+    fn evaluator(&self) -> Evaluator<'_> {
+        let Self {
+            model,
+            config,
+            layout,
+            anchors,
+            drive,
+            ..
+        } = self;
+        Evaluator {
+            model,
+            config,
+            layout,
+            anchors,
+            drive,
+        }
+    }
+
+    /// The derivative of an evaluation of the model at `t`, `x` (what an RK4
+    /// stage needs), called out of line, compiled for the caller's tier `T`.
+    #[inline(always)]
+    fn derivative_out_of_line<T: Tier>(&self, t: f64, x: &StateVec) -> StateVec {
+        let evaluator = self.evaluator();
+        // SAFETY: the callers run in tier `T` (Advance).
+        unsafe { T::run(Derivative { evaluator, t, x }) }
     }
 
     fn coil_is_freewheeling(&self, i: usize) -> bool {
@@ -498,6 +557,112 @@ impl Plant {
         }
     }
 
+    fn coords(x: &StateVec, offset: usize) -> Coords {
+        let mut c = Coords {
+            heave: x[offset],
+            roll: x[offset + 1],
+            pitch: x[offset + 2],
+            lateral: x[offset + 3],
+            yaw: x[offset + 4],
+            modal: [0.0; MAX_MODES],
+        };
+        c.modal.copy_from_slice(&x[offset + 5..offset + NQ]);
+        c
+    }
+
+    /// After a step: the old truth is gone, what the sensors see is worked
+    /// out (in the caller's tier), and new rail contacts are counted.
+    #[inline(always)]
+    fn stepped(&mut self) {
+        self.truth.take();
+        let f = &self.now.forces;
+        let accel = self.station_accelerations();
+        let six = |lanes: &[f64; LANES]| -> [f64; MAGNETS] { std::array::from_fn(|i| lanes[i]) };
+        self.sensed = SensedState {
+            gap_m: six(&f.gap_m),
+            gap_rate_m_s: six(&f.gap_rate_m_s),
+            flux_density_t: six(&f.flux_density_t),
+            accel_m_s2: six(&accel),
+            current_a: six(&f.current_a),
+            lateral_m: self.x[3],
+            yaw_rad: self.x[4],
+        };
+        let gap_m = &self.now.forces.gap_m;
+        for i in 0..MAGNETS {
+            let on_rail = gap_m[i] < 0.0;
+            if on_rail && !self.on_rail[i] {
+                self.contacts.rail_contacts[i] += 1;
+                self.contacts.first_rail_contact_s.get_or_insert(self.t);
+            }
+            self.on_rail[i] = on_rail;
+        }
+    }
+
+    /// Each station's vertical acceleration (the output matrix of
+    /// `stations_at` on the accelerations), all lanes at once.
+    #[inline(always)]
+    fn station_accelerations(&self) -> [f64; LANES] {
+        let (l, a) = (&self.layout, &self.now.dx[NQ..2 * NQ]);
+        let mut accel_m_s2 = [0.0; LANES];
+        for i in 0..LANES {
+            let ms = &l.mode_shape;
+            accel_m_s2[i] = a[1].mul_add(l.y_m[i], (-a[2]).mul_add(l.x_m[i], a[0]))
+                + (ms[0][i].mul_add(a[5], ms[1][i] * a[6])
+                    + ms[2][i].mul_add(a[7], ms[3][i] * a[8]));
+        }
+        accel_m_s2
+    }
+
+    /// The truth at the present state.
+    fn build_truth(&self) -> Truth {
+        let (voltage, _) = self.evaluator().coils(&self.now.forces);
+        let accel_m_s2 = self.sensed.accel_m_s2;
+        let (f, m, d, t, dx) = (
+            &self.now.forces,
+            &self.model,
+            &self.config.disturbances,
+            self.t,
+            &self.now.dx,
+        );
+        Truth {
+            time_s: t,
+            position: Self::coords(&self.x, 0),
+            velocity: Self::coords(&self.x, NQ),
+            acceleration: Self::coords(dx, NQ),
+            rail_m: d.rail_m(t).0,
+            wind_force_n: d.wind_force_n(t),
+            magnets: std::array::from_fn(|i| MagnetTruth {
+                gap_m: f.gap_m[i],
+                gap_rate_m_s: f.gap_rate_m_s[i],
+                lateral_offset_m: f.lateral_offset_m[i],
+                current_a: f.current_a[i],
+                force_z_n: f.lift_n[i],
+                force_y_n: f.lateral_n[i],
+                flux_density_t: f.flux_density_t[i],
+                coil_voltage_v: voltage[i],
+                inductance_h: f.inductance_h[i],
+                accel_m_s2: accel_m_s2[i],
+                on_skid: m.on_skid(f.gap_m[i]),
+                on_rail: self.on_rail[i],
+            }),
+        }
+    }
+}
+
+/// What one evaluation of the model reads: the plant's fixed data, its
+/// anchors and the present step's [`CoilDrive`]. Borrowed apart from the
+/// plant's other fields, so that the evaluation at the end of a step is
+/// written straight into the plant (no copy of a kilobyte each step).
+#[derive(Clone, Copy)]
+struct Evaluator<'a> {
+    model: &'a BogieModel,
+    config: &'a PlantConfig,
+    layout: &'a Layout,
+    anchors: &'a AnchorBank<LANES>,
+    drive: &'a CoilDrive,
+}
+
+impl Evaluator<'_> {
     /// Every magnet's gap, gap rate, offset from its rail (stagger included)
     /// and offset rate in state `x` at time `t` (the rail displaced by the gap
     /// variation): the output matrix of Eq. 4.10 / 4.18 applied to the coordinates.
@@ -644,22 +809,6 @@ impl Plant {
         (voltage, rate)
     }
 
-    /// [`Self::evaluate`] called out of line, compiled for the tier `T` the
-    /// caller runs in.
-    #[inline(always)]
-    fn evaluate_out_of_line<T: Tier>(&self, t: f64, x: &StateVec) -> Evaluation {
-        // SAFETY: the callers run in tier `T` (Advance, or Portable).
-        unsafe { T::run(Evaluate { plant: self, t, x }) }
-    }
-
-    /// The derivative alone of [`Self::evaluate_out_of_line`] (what an RK4
-    /// stage needs: its forces stay inside, not copied out).
-    #[inline(always)]
-    fn derivative_out_of_line<T: Tier>(&self, t: f64, x: &StateVec) -> StateVec {
-        // SAFETY: the callers run in tier `T` (Advance).
-        unsafe { T::run(Derivative(Evaluate { plant: self, t, x })) }
-    }
-
     /// One evaluation of the model at time `t` and state `x` (anchors as
     /// they are): the magnets' forces and the state derivative, the coils
     /// under the present step's [`CoilDrive`]. Each RK4 step takes four.
@@ -726,97 +875,6 @@ impl Plant {
                 (-w * w).mul_add(x[5 + k], (-2.0 * zeta * w).mul_add(x[NQ + 5 + k], modal_f));
         }
     }
-
-    fn coords(x: &StateVec, offset: usize) -> Coords {
-        let mut c = Coords {
-            heave: x[offset],
-            roll: x[offset + 1],
-            pitch: x[offset + 2],
-            lateral: x[offset + 3],
-            yaw: x[offset + 4],
-            modal: [0.0; MAX_MODES],
-        };
-        c.modal.copy_from_slice(&x[offset + 5..offset + NQ]);
-        c
-    }
-
-    /// After a step: the old truth is gone, what the sensors see is worked
-    /// out (in the caller's tier), and new rail contacts are counted.
-    #[inline(always)]
-    fn stepped(&mut self) {
-        self.truth.take();
-        let f = &self.now.forces;
-        let accel = self.station_accelerations();
-        let six = |lanes: &[f64; LANES]| -> [f64; MAGNETS] { std::array::from_fn(|i| lanes[i]) };
-        self.sensed = SensedState {
-            gap_m: six(&f.gap_m),
-            gap_rate_m_s: six(&f.gap_rate_m_s),
-            flux_density_t: six(&f.flux_density_t),
-            accel_m_s2: six(&accel),
-            current_a: six(&f.current_a),
-            lateral_m: self.x[3],
-            yaw_rad: self.x[4],
-        };
-        let gap_m = &self.now.forces.gap_m;
-        for i in 0..MAGNETS {
-            let on_rail = gap_m[i] < 0.0;
-            if on_rail && !self.on_rail[i] {
-                self.contacts.rail_contacts[i] += 1;
-                self.contacts.first_rail_contact_s.get_or_insert(self.t);
-            }
-            self.on_rail[i] = on_rail;
-        }
-    }
-
-    /// Each station's vertical acceleration (the output matrix of
-    /// `stations_at` on the accelerations), all lanes at once.
-    #[inline(always)]
-    fn station_accelerations(&self) -> [f64; LANES] {
-        let (l, a) = (&self.layout, &self.now.dx[NQ..2 * NQ]);
-        let mut accel_m_s2 = [0.0; LANES];
-        for i in 0..LANES {
-            let ms = &l.mode_shape;
-            accel_m_s2[i] = a[1].mul_add(l.y_m[i], (-a[2]).mul_add(l.x_m[i], a[0]))
-                + (ms[0][i].mul_add(a[5], ms[1][i] * a[6])
-                    + ms[2][i].mul_add(a[7], ms[3][i] * a[8]));
-        }
-        accel_m_s2
-    }
-
-    /// The truth at the present state.
-    fn build_truth(&self) -> Truth {
-        let (voltage, _) = self.coils(&self.now.forces);
-        let accel_m_s2 = self.sensed.accel_m_s2;
-        let (f, m, d, t, dx) = (
-            &self.now.forces,
-            &self.model,
-            &self.config.disturbances,
-            self.t,
-            &self.now.dx,
-        );
-        Truth {
-            time_s: t,
-            position: Self::coords(&self.x, 0),
-            velocity: Self::coords(&self.x, NQ),
-            acceleration: Self::coords(dx, NQ),
-            rail_m: d.rail_m(t).0,
-            wind_force_n: d.wind_force_n(t),
-            magnets: std::array::from_fn(|i| MagnetTruth {
-                gap_m: f.gap_m[i],
-                gap_rate_m_s: f.gap_rate_m_s[i],
-                lateral_offset_m: f.lateral_offset_m[i],
-                current_a: f.current_a[i],
-                force_z_n: f.lift_n[i],
-                force_y_n: f.lateral_n[i],
-                flux_density_t: f.flux_density_t[i],
-                coil_voltage_v: voltage[i],
-                inductance_h: f.inductance_h[i],
-                accel_m_s2: accel_m_s2[i],
-                on_skid: m.on_skid(f.gap_m[i]),
-                on_rail: self.on_rail[i],
-            }),
-        }
-    }
 }
 
 /// One control period of the plant, as hot-path work.
@@ -830,33 +888,39 @@ impl HotPath for Advance<'_> {
     }
 }
 
-/// One evaluation of the model ([`Plant::evaluate`]) as hot-path work. Each
-/// RK4 step takes four, so it is called out of line (one copy of its code,
-/// not four inlined): the step's code then stays small enough for the
-/// CPU's instruction caches, which the fully inlined step overflowed.
+/// One evaluation of the model ([`Evaluator::evaluate`]) as hot-path work,
+/// written into `out`. Each RK4 step takes four, so they are called out of
+/// line (one copy of the code, not four inlined): the step's code then stays
+/// small enough for the CPU's instruction caches, which the fully inlined
+/// step overflowed.
 struct Evaluate<'a> {
-    plant: &'a Plant,
+    evaluator: Evaluator<'a>,
     t: f64,
     x: &'a StateVec,
+    out: &'a mut Evaluation,
 }
 
 impl HotPath for Evaluate<'_> {
-    type Output = Evaluation;
+    type Output = ();
     #[inline(always)]
-    fn run<T: Tier>(self) -> Evaluation {
-        self.plant.evaluate(self.t, self.x)
+    fn run<T: Tier>(self) {
+        *self.out = self.evaluator.evaluate(self.t, self.x);
     }
 }
 
-/// Only the derivative of an [`Evaluate`]: what an RK4 stage needs (its
+/// Only the derivative of an evaluation: what an RK4 stage needs (its
 /// forces stay inside, not copied out).
-struct Derivative<'a>(Evaluate<'a>);
+struct Derivative<'a> {
+    evaluator: Evaluator<'a>,
+    t: f64,
+    x: &'a StateVec,
+}
 
 impl HotPath for Derivative<'_> {
     type Output = StateVec;
     #[inline(always)]
     fn run<T: Tier>(self) -> StateVec {
-        self.0.run::<T>().dx
+        self.evaluator.evaluate(self.t, self.x).dx
     }
 }
 
