@@ -953,7 +953,7 @@ struct CoilDrive {
     conducts: [f64; LANES],
 }
 
-/// Every magnet's place in the state: see [`Plant::stations_at`].
+/// Every magnet's place in the state: see [`Evaluator::stations_at`].
 #[derive(Debug, Clone, Copy, Default)]
 struct Stations {
     gap_m: [f64; LANES],

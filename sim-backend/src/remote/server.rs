@@ -9,7 +9,7 @@
 //! One client at a time: a second connection is refused (named by the pid
 //! that holds the bench) while the first is alive; a client that dies is
 //! dropped at once (its socket's end of file), so a restarted daemon
-//! connects. The bench's view goes out as JSON lines (see [`Status`]):
+//! connects. The bench's view goes out as JSON lines (see `Server::status`):
 //! periodically, at every event, and a last one at the end.
 
 use std::collections::VecDeque;
