@@ -148,8 +148,9 @@ pub struct ContactLog {
 /// The simulated bogie.
 #[derive(Debug, Clone)]
 pub struct Plant {
-    model: BogieModel,
-    config: PlantConfig,
+    /// The model's data, its anchors and the present step's coil drive:
+    /// all that an evaluation of the model reads.
+    ev: Evaluator,
     x: StateVec,
     t: f64,
     inputs: PlantInputs,
@@ -167,13 +168,6 @@ pub struct Plant {
     /// truth and the next step's first stage, whose coil part is worked out
     /// anew under that step's inputs.
     now: Evaluation,
-    /// What each amplifier does over the present step (see [`CoilDrive`]).
-    drive: CoilDrive,
-    /// Where each magnet's laws were last evaluated exactly; evaluations in
-    /// between expand around it (MagnetModel::points_near), which keeps the
-    /// transcendental functions off the hot path.
-    anchors: AnchorBank<LANES>,
-    layout: Layout,
     /// Coils whose circuit is open (fault injection): no current flows.
     coil_open: [bool; MAGNETS],
 }
@@ -279,9 +273,13 @@ impl Plant {
         let levitated = matches!(config.initial, InitialState::Levitated { .. });
         let first_anchor = model.magnet.anchor(x[0].max(model.force_floor_gap_m), 0.0);
         let mut plant = Self {
-            layout: Layout::new(&model),
-            model,
-            config,
+            ev: Evaluator {
+                layout: Layout::new(&model),
+                model,
+                config,
+                drive: CoilDrive::default(),
+                anchors: AnchorBank::filled(&first_anchor),
+            },
             x,
             t: 0.0,
             inputs: PlantInputs::default(),
@@ -290,8 +288,6 @@ impl Plant {
             on_rail: [false; MAGNETS],
             sensed: SensedState::default(),
             now: Evaluation::default(),
-            drive: CoilDrive::default(),
-            anchors: AnchorBank::filled(&first_anchor),
             coil_open: [false; MAGNETS],
         };
         plant.apply_holds();
@@ -311,23 +307,23 @@ impl Plant {
     /// start then does not ring the modes.
     fn settle_flexible_modes(&mut self) {
         for _ in 0..50 {
-            let ev = self.evaluator();
+            let ev = &self.ev;
             let forces = ev.forces(self.t, &self.x);
             let mut dx = [0.0; NX];
             ev.mechanics(self.t, &self.x, &forces, &mut dx);
-            for k in 0..self.model.modes {
-                let w2 = self.model.mode_omega_rad_s[k].powi(2);
+            for k in 0..self.ev.model.modes {
+                let w2 = self.ev.model.mode_omega_rad_s[k].powi(2);
                 self.x[5 + k] += dx[NQ + 5 + k] / w2;
             }
         }
     }
 
     pub fn model(&self) -> &BogieModel {
-        &self.model
+        &self.ev.model
     }
 
     pub fn config(&self) -> &PlantConfig {
-        &self.config
+        &self.ev.config
     }
 
     pub fn time_s(&self) -> f64 {
@@ -367,7 +363,7 @@ impl Plant {
     /// Sets the inputs held over the following control periods.
     pub fn set_inputs(&mut self, inputs: &PlantInputs) {
         self.inputs = *inputs;
-        if self.config.drive == Drive::IdealCurrent {
+        if self.ev.config.drive == Drive::IdealCurrent {
             // The truth stays the last step's: the new currents act from
             // the next step's first stage on.
             self.truth();
@@ -384,8 +380,8 @@ impl Plant {
 
     #[inline(always)]
     fn advance_with<T: Tier>(&mut self) {
-        let h = self.config.period_s / self.config.substeps as f64;
-        for _ in 0..self.config.substeps {
+        let h = self.ev.config.period_s / self.ev.config.substeps as f64;
+        for _ in 0..self.ev.config.substeps {
             self.rk4_step::<T>(h);
         }
         self.stepped();
@@ -395,11 +391,11 @@ impl Plant {
     fn rk4_step<T: Tier>(&mut self, h: f64) {
         let t = self.t;
         let x0 = self.x;
-        self.drive = self.coil_drive();
+        self.ev.drive = self.coil_drive();
         // The first stage's forces and mechanics are the present ones
         // (refresh_forces has them); only the coils see the new inputs.
         let mut k1 = self.now.dx;
-        k1[CURRENT..].copy_from_slice(&self.evaluator().coils(&self.now.forces).1[..MAGNETS]);
+        k1[CURRENT..].copy_from_slice(&self.ev.coils(&self.now.forces).1[..MAGNETS]);
         let x1 = axpy(&x0, 0.5 * h, &k1);
         let k2 = self.derivative_out_of_line::<T>(t + 0.5 * h, &x1);
         let x2 = axpy(&x0, 0.5 * h, &k2);
@@ -437,70 +433,27 @@ impl Plant {
 
     #[inline(always)]
     fn refresh_forces_with<T: Tier>(&mut self) {
-        // The evaluator borrows the fields it reads, the evaluation is written
-        // into `now` (a field apart).
-        let Self {
-            model,
-            config,
-            layout,
-            anchors,
-            drive,
-            t,
-            x,
-            now,
-            ..
-        } = self;
-        let evaluator = Evaluator {
-            model,
-            config,
-            layout,
-            anchors,
-            drive,
+        let work = Evaluate {
+            ev: &self.ev,
+            t: self.t,
+            x: &self.x,
+            out: &mut self.now,
         };
-        let (t, x, out) = (*t, &*x, now);
         // SAFETY: the callers run in tier `T` (Advance, or Portable).
-        unsafe {
-            T::run(Evaluate {
-                evaluator,
-                t,
-                x,
-                out,
-            })
-        };
+        unsafe { T::run(work) };
         self.refresh_anchors();
-    }
-
-    /// What an evaluation of the model reads (see [`Evaluator`]).
-    #[inline(always)]
-    fn evaluator(&self) -> Evaluator<'_> {
-        let Self {
-            model,
-            config,
-            layout,
-            anchors,
-            drive,
-            ..
-        } = self;
-        Evaluator {
-            model,
-            config,
-            layout,
-            anchors,
-            drive,
-        }
     }
 
     /// The derivative of an evaluation of the model at `t`, `x` (what an RK4
     /// stage needs), called out of line, compiled for the caller's tier `T`.
     #[inline(always)]
     fn derivative_out_of_line<T: Tier>(&self, t: f64, x: &StateVec) -> StateVec {
-        let evaluator = self.evaluator();
         // SAFETY: the callers run in tier `T` (Advance).
-        unsafe { T::run(Derivative { evaluator, t, x }) }
+        unsafe { T::run(Derivative { ev: &self.ev, t, x }) }
     }
 
     fn coil_is_freewheeling(&self, i: usize) -> bool {
-        self.config.drive == Drive::Amplifier && !self.inputs.amplifier_enabled[i]
+        self.ev.config.drive == Drive::Amplifier && !self.inputs.amplifier_enabled[i]
     }
 
     /// The amplifiers' inputs and state for the step about to be taken,
@@ -509,7 +462,7 @@ impl Plant {
     /// current has at the start of the step, for the whole step.
     #[inline(always)]
     fn coil_drive(&self) -> CoilDrive {
-        let m = &self.model;
+        let m = &self.ev.model;
         let mut d = CoilDrive::default();
         for i in 0..MAGNETS {
             let current = self.x[CURRENT + i];
@@ -532,7 +485,7 @@ impl Plant {
     /// While a lateral release test holds the bogie, its lateral position is
     /// fixed at the offset and its yaw at zero.
     fn apply_holds(&mut self) {
-        if let Some(offset) = self.config.disturbances.lateral_hold_m(self.t) {
+        if let Some(offset) = self.ev.config.disturbances.lateral_hold_m(self.t) {
             self.x[3] = offset;
             self.x[4] = 0.0;
             self.x[NQ + 3] = 0.0;
@@ -549,9 +502,13 @@ impl Plant {
         if farthest(&f.anchor_distance) > ANCHOR_REFRESH {
             for i in 0..LANES {
                 if f.anchor_distance[i] > ANCHOR_REFRESH {
-                    let law_gap_m = larger(f.gap_m[i], self.model.force_floor_gap_m);
-                    let anchor = self.model.magnet.anchor(law_gap_m, f.lateral_offset_m[i]);
-                    self.anchors.set(i, &anchor);
+                    let law_gap_m = larger(f.gap_m[i], self.ev.model.force_floor_gap_m);
+                    let anchor = self
+                        .ev
+                        .model
+                        .magnet
+                        .anchor(law_gap_m, f.lateral_offset_m[i]);
+                    self.ev.anchors.set(i, &anchor);
                 }
             }
         }
@@ -602,7 +559,7 @@ impl Plant {
     /// `stations_at` on the accelerations), all lanes at once.
     #[inline(always)]
     fn station_accelerations(&self) -> [f64; LANES] {
-        let (l, a) = (&self.layout, &self.now.dx[NQ..2 * NQ]);
+        let (l, a) = (&self.ev.layout, &self.now.dx[NQ..2 * NQ]);
         let mut accel_m_s2 = [0.0; LANES];
         for i in 0..LANES {
             let ms = &l.mode_shape;
@@ -615,12 +572,12 @@ impl Plant {
 
     /// The truth at the present state.
     fn build_truth(&self) -> Truth {
-        let (voltage, _) = self.evaluator().coils(&self.now.forces);
+        let (voltage, _) = self.ev.coils(&self.now.forces);
         let accel_m_s2 = self.sensed.accel_m_s2;
         let (f, m, d, t, dx) = (
             &self.now.forces,
-            &self.model,
-            &self.config.disturbances,
+            &self.ev.model,
+            &self.ev.config.disturbances,
             self.t,
             &self.now.dx,
         );
@@ -650,19 +607,23 @@ impl Plant {
 }
 
 /// What one evaluation of the model reads: the plant's fixed data, its
-/// anchors and the present step's [`CoilDrive`]. Borrowed apart from the
-/// plant's other fields, so that the evaluation at the end of a step is
-/// written straight into the plant (no copy of a kilobyte each step).
-#[derive(Clone, Copy)]
-struct Evaluator<'a> {
-    model: &'a BogieModel,
-    config: &'a PlantConfig,
-    layout: &'a Layout,
-    anchors: &'a AnchorBank<LANES>,
-    drive: &'a CoilDrive,
+/// anchors and the present step's [`CoilDrive`]. A field of the plant apart
+/// from the evaluation it writes, so that the evaluation at the end of a
+/// step goes straight into the plant (no copy of a kilobyte each step).
+#[derive(Debug, Clone)]
+struct Evaluator {
+    model: BogieModel,
+    config: PlantConfig,
+    layout: Layout,
+    /// Where each magnet's laws were last evaluated exactly; evaluations in
+    /// between expand around it (MagnetModel::points_near), which keeps the
+    /// transcendental functions off the hot path.
+    anchors: AnchorBank<LANES>,
+    /// What each amplifier does over the present step (see [`CoilDrive`]).
+    drive: CoilDrive,
 }
 
-impl Evaluator<'_> {
+impl Evaluator {
     /// Every magnet's gap, gap rate, offset from its rail (stagger included)
     /// and offset rate in state `x` at time `t` (the rail displaced by the gap
     /// variation): the output matrix of Eq. 4.10 / 4.18 applied to the coordinates.
@@ -894,7 +855,7 @@ impl HotPath for Advance<'_> {
 /// small enough for the CPU's instruction caches, which the fully inlined
 /// step overflowed.
 struct Evaluate<'a> {
-    evaluator: Evaluator<'a>,
+    ev: &'a Evaluator,
     t: f64,
     x: &'a StateVec,
     out: &'a mut Evaluation,
@@ -904,14 +865,14 @@ impl HotPath for Evaluate<'_> {
     type Output = ();
     #[inline(always)]
     fn run<T: Tier>(self) {
-        *self.out = self.evaluator.evaluate(self.t, self.x);
+        *self.out = self.ev.evaluate(self.t, self.x);
     }
 }
 
 /// Only the derivative of an evaluation: what an RK4 stage needs (its
 /// forces stay inside, not copied out).
 struct Derivative<'a> {
-    evaluator: Evaluator<'a>,
+    ev: &'a Evaluator,
     t: f64,
     x: &'a StateVec,
 }
@@ -920,7 +881,7 @@ impl HotPath for Derivative<'_> {
     type Output = StateVec;
     #[inline(always)]
     fn run<T: Tier>(self) -> StateVec {
-        self.evaluator.evaluate(self.t, self.x).dx
+        self.ev.evaluate(self.t, self.x).dx
     }
 }
 
