@@ -1013,6 +1013,30 @@ mod tests {
         plant
     }
 
+    /// What the sensors read each scan and the truth built on request are
+    /// one state seen twice: they agree to the bit, step after step.
+    #[test]
+    fn the_sensed_state_is_the_truths() {
+        let mut plant = busy_plant();
+        for _ in 0..300 {
+            plant.advance();
+            let (s, t) = (*plant.sensed(), *plant.truth());
+            let m = &t.magnets;
+            assert_eq!(s.gap_m, m.map(|m| m.gap_m));
+            assert_eq!(s.gap_rate_m_s, m.map(|m| m.gap_rate_m_s));
+            assert_eq!(s.flux_density_t, m.map(|m| m.flux_density_t));
+            assert_eq!(s.accel_m_s2, m.map(|m| m.accel_m_s2));
+            assert_eq!(s.current_a, m.map(|m| m.current_a));
+            assert_eq!(
+                (s.lateral_m, s.yaw_rad),
+                (t.position.lateral, t.position.yaw)
+            );
+            assert_eq!(t.time_s, plant.time_s());
+        }
+        // The bogie moved: the comparison was not of a resting state.
+        assert!(plant.truth().position.lateral.abs() > 1e-5);
+    }
+
     #[test]
     fn every_tier_steps_as_the_portable_build_bit_for_bit() {
         for tier in TierId::ALL {
