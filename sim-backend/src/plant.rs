@@ -223,6 +223,19 @@ impl Layout {
         }
         l
     }
+
+    /// Station i's downward displacement less `rail` for the coordinates at
+    /// `x[at..]` (positions, rates or accelerations): row i of the output
+    /// matrix of Eq. 4.10 / 4.18. Rigid part and modal part apart, each a
+    /// shallow tree of fused multiply-adds, then summed: a short dependency
+    /// chain per stage.
+    #[inline(always)]
+    fn vertical(&self, x: &StateVec, at: usize, i: usize, rail: f64) -> f64 {
+        let (q, ms) = (|k: usize| x[at + k], &self.mode_shape);
+        let modal =
+            ms[0][i].mul_add(q(5), ms[1][i] * q(6)) + ms[2][i].mul_add(q(7), ms[3][i] * q(8));
+        q(1).mul_add(self.y_m[i], (-q(2)).mul_add(self.x_m[i], q(0) - rail)) + modal
+    }
 }
 
 /// All magnets at one instant, one array per quantity (so the loops over
@@ -544,9 +557,8 @@ impl Plant {
             lateral_m: self.x[3],
             yaw_rad: self.x[4],
         };
-        let gap_m = &self.now.forces.gap_m;
         for i in 0..MAGNETS {
-            let on_rail = gap_m[i] < 0.0;
+            let on_rail = f.gap_m[i] < 0.0;
             if on_rail && !self.on_rail[i] {
                 self.contacts.rail_contacts[i] += 1;
                 self.contacts.first_rail_contact_s.get_or_insert(self.t);
@@ -559,13 +571,9 @@ impl Plant {
     /// `stations_at` on the accelerations), all lanes at once.
     #[inline(always)]
     fn station_accelerations(&self) -> [f64; LANES] {
-        let (l, a) = (&self.ev.layout, &self.now.dx[NQ..2 * NQ]);
         let mut accel_m_s2 = [0.0; LANES];
-        for i in 0..LANES {
-            let ms = &l.mode_shape;
-            accel_m_s2[i] = a[1].mul_add(l.y_m[i], (-a[2]).mul_add(l.x_m[i], a[0]))
-                + (ms[0][i].mul_add(a[5], ms[1][i] * a[6])
-                    + ms[2][i].mul_add(a[7], ms[3][i] * a[8]));
+        for (i, a) in accel_m_s2.iter_mut().enumerate() {
+            *a = self.ev.layout.vertical(&self.now.dx, NQ, i, 0.0);
         }
         accel_m_s2
     }
@@ -632,18 +640,10 @@ impl Evaluator {
         let l = &self.layout;
         let (rail_m, rail_rate) = self.config.disturbances.rail_m(t);
         let mut s = Stations::default();
-        // Rigid part and modal part apart, each a shallow tree of fused
-        // multiply-adds, then summed: a short dependency chain per stage.
-        let ms = &l.mode_shape;
         for i in 0..LANES {
-            let (xi, yi) = (l.x_m[i], l.y_m[i]);
-            let modal =
-                ms[0][i].mul_add(x[5], ms[1][i] * x[6]) + ms[2][i].mul_add(x[7], ms[3][i] * x[8]);
-            let modal_rate = ms[0][i].mul_add(x[NQ + 5], ms[1][i] * x[NQ + 6])
-                + ms[2][i].mul_add(x[NQ + 7], ms[3][i] * x[NQ + 8]);
-            s.gap_m[i] = x[1].mul_add(yi, (-x[2]).mul_add(xi, x[0] - rail_m)) + modal;
-            s.gap_rate_m_s[i] =
-                x[NQ + 1].mul_add(yi, (-x[NQ + 2]).mul_add(xi, x[NQ] - rail_rate)) + modal_rate;
+            let xi = l.x_m[i];
+            s.gap_m[i] = l.vertical(x, 0, i, rail_m);
+            s.gap_rate_m_s[i] = l.vertical(x, NQ, i, rail_rate);
             s.lateral_offset_m[i] = x[4].mul_add(xi, x[3] + l.stagger_m[i]);
             s.lateral_rate_m_s[i] = x[NQ + 4].mul_add(xi, x[NQ + 3]);
         }
