@@ -12,7 +12,7 @@ use std::cell::OnceCell;
 use maglev_calibration::magnetics::{farthest, larger, smaller, AnchorBank, ANCHOR_REFRESH};
 
 use crate::disturbance::Disturbances;
-use crate::isa::{vectorized, HotPath, Portable, Tier};
+use crate::isa::{vectorized, HotPath, Tier};
 use crate::model::{BogieModel, Coords, MAGNETS, MAX_MODES};
 
 /// Number of generalized coordinates (5 rigid + the flexible slots).
@@ -410,63 +410,38 @@ impl Plant {
         let mut k1 = self.now.dx;
         k1[CURRENT..].copy_from_slice(&self.ev.coils(&self.now.forces).1[..MAGNETS]);
         let x1 = axpy(&x0, 0.5 * h, &k1);
-        let k2 = self.derivative_out_of_line::<T>(t + 0.5 * h, &x1);
-        let x2 = axpy(&x0, 0.5 * h, &k2);
-        let k3 = self.derivative_out_of_line::<T>(t + 0.5 * h, &x2);
-        let x3 = axpy(&x0, h, &k3);
-        let k4 = self.derivative_out_of_line::<T>(t + h, &x3);
-        for j in 0..NX {
-            self.x[j] = (h / 6.0).mul_add((k1[j] + k4[j]) + 2.0 * (k2[j] + k3[j]), x0[j]);
-        }
+        let mut middle = [0.0; NX];
+        let mut stage = |t, x: &StateVec, end| {
+            let work = Stage {
+                ev: &self.ev,
+                t,
+                x,
+                x0: &x0,
+                h,
+                k1: &k1,
+                middle: &mut middle,
+                end,
+            };
+            // SAFETY: the callers run in tier `T` (Advance).
+            unsafe { T::run(work) }
+        };
+        let x2 = stage(t + 0.5 * h, &x1, StageEnd::Second);
+        let x3 = stage(t + 0.5 * h, &x2, StageEnd::Third);
+        // The last stage also ends the step (Evaluator::end_of_step) and
+        // evaluates the model there, into `now`: the next step's first stage
+        // and what the sensors see.
+        self.x = stage(t + h, &x3, StageEnd::Last(&mut self.now));
         self.t = t + h;
-        // A disabled amplifier's diodes stop conducting when the current
-        // reaches zero: the decay never overshoots into the other sign.
-        for i in 0..MAGNETS {
-            let before = x0[CURRENT + i];
-            let after = self.x[CURRENT + i];
-            if self.coil_is_freewheeling(i) && (before == 0.0 || after.signum() != before.signum())
-            {
-                self.x[CURRENT + i] = 0.0;
-            }
-        }
-        for i in 0..MAGNETS {
-            if self.coil_open[i] {
-                self.x[CURRENT + i] = 0.0;
-            }
-        }
-        self.apply_holds();
-        self.refresh_forces_with::<T>();
+        self.refresh_anchors();
     }
 
     /// The forces and the derivative at the present state, then new anchors
     /// where it has moved away from them.
+    /// (Outside the step, in the build's baseline tier: at the start, and
+    /// when a fault or an ideal current source changes the state.)
     fn refresh_forces(&mut self) {
-        self.refresh_forces_with::<Portable>();
-    }
-
-    #[inline(always)]
-    fn refresh_forces_with<T: Tier>(&mut self) {
-        let work = Evaluate {
-            ev: &self.ev,
-            t: self.t,
-            x: &self.x,
-            out: &mut self.now,
-        };
-        // SAFETY: the callers run in tier `T` (Advance, or Portable).
-        unsafe { T::run(work) };
+        self.now = self.ev.evaluate(self.t, &self.x);
         self.refresh_anchors();
-    }
-
-    /// The derivative of an evaluation of the model at `t`, `x` (what an RK4
-    /// stage needs), called out of line, compiled for the caller's tier `T`.
-    #[inline(always)]
-    fn derivative_out_of_line<T: Tier>(&self, t: f64, x: &StateVec) -> StateVec {
-        // SAFETY: the callers run in tier `T` (Advance).
-        unsafe { T::run(Derivative { ev: &self.ev, t, x }) }
-    }
-
-    fn coil_is_freewheeling(&self, i: usize) -> bool {
-        self.ev.config.drive == Drive::Amplifier && !self.inputs.amplifier_enabled[i]
     }
 
     /// The amplifiers' inputs and state for the step about to be taken,
@@ -489,21 +464,16 @@ impl Plant {
                 d.gain_v_per_a[i] = m.amplifier_gain_v_per_a;
             } else {
                 d.freewheel_v[i] = -m.bus_voltage_v * sign;
+                d.freewheels[i] = self.ev.config.drive == Drive::Amplifier;
             }
             d.conducts[i] = if self.coil_open[i] { 0.0 } else { 1.0 };
         }
         d
     }
 
-    /// While a lateral release test holds the bogie, its lateral position is
-    /// fixed at the offset and its yaw at zero.
+    /// The holds of [`Evaluator::hold`] on the present state.
     fn apply_holds(&mut self) {
-        if let Some(offset) = self.ev.config.disturbances.lateral_hold_m(self.t) {
-            self.x[3] = offset;
-            self.x[4] = 0.0;
-            self.x[NQ + 3] = 0.0;
-            self.x[NQ + 4] = 0.0;
-        }
+        self.ev.hold(self.t, &mut self.x);
     }
 
     /// Takes a new anchor for each magnet whose present state lies too far
@@ -770,6 +740,36 @@ impl Evaluator {
         (voltage, rate)
     }
 
+    /// What the end of a step does to its state `x` at `t` (started from
+    /// `x0`) before it is evaluated: a disabled amplifier's diodes stop
+    /// conducting when the current reaches zero, so the decay never
+    /// overshoots into the other sign; an open coil carries no current; and
+    /// the holds of [`Self::hold`].
+    #[inline(always)]
+    fn end_of_step(&self, t: f64, x0: &StateVec, x: &mut StateVec) {
+        let d = &self.drive;
+        for i in 0..MAGNETS {
+            let (before, after) = (x0[CURRENT + i], x[CURRENT + i]);
+            let stopped = d.freewheels[i] && (before == 0.0 || after.signum() != before.signum());
+            if stopped || d.conducts[i] == 0.0 {
+                x[CURRENT + i] = 0.0;
+            }
+        }
+        self.hold(t, x);
+    }
+
+    /// While a lateral release test holds the bogie, its lateral position is
+    /// fixed at the offset and its yaw at zero.
+    #[inline(always)]
+    fn hold(&self, t: f64, x: &mut StateVec) {
+        if let Some(offset) = self.config.disturbances.lateral_hold_m(t) {
+            x[3] = offset;
+            x[4] = 0.0;
+            x[NQ + 3] = 0.0;
+            x[NQ + 4] = 0.0;
+        }
+    }
+
     /// One evaluation of the model at time `t` and state `x` (anchors as
     /// they are): the magnets' forces and the state derivative, the coils
     /// under the present step's [`CoilDrive`]. Each RK4 step takes four.
@@ -849,39 +849,65 @@ impl HotPath for Advance<'_> {
     }
 }
 
-/// One evaluation of the model ([`Evaluator::evaluate`]) as hot-path work,
-/// written into `out`. Each RK4 step takes four, so they are called out of
-/// line (one copy of the code, not four inlined): the step's code then stays
-/// small enough for the CPU's instruction caches, which the fully inlined
-/// step overflowed.
-struct Evaluate<'a> {
+/// Which RK4 stage a [`Stage`] evaluates, and so what it makes of its derivative k.
+#[derive(Debug)]
+enum StageEnd<'a> {
+    /// k2: kept, and the third stage's state x0 + h/2 k2 returned.
+    Second,
+    /// k3: added to k2, and the fourth stage's state x0 + h k3 returned.
+    Third,
+    /// k4: the step's end, x0 + h/6 (k1 + 2 (k2 + k3) + k4) (as
+    /// [`Evaluator::end_of_step`] leaves it), returned, and its evaluation
+    /// written into the given one (the next step's first stage).
+    Last(&'a mut Evaluation),
+}
+
+/// An RK4 stage after the first as hot-path work: the derivative at `x`,
+/// and what the step makes of it, in one out-of-line call. The derivative
+/// is written piece by piece (scalars, pairs, fours); used in the same
+/// call, its pieces go straight into the sums, where a caller reading it
+/// back from a return slot eight lanes at a time would wait for each
+/// piece's store to land first (a store-forwarding stall, three a step).
+struct Stage<'a> {
     ev: &'a Evaluator,
     t: f64,
     x: &'a StateVec,
-    out: &'a mut Evaluation,
+    /// The state at the step's start, and the step.
+    x0: &'a StateVec,
+    h: f64,
+    k1: &'a StateVec,
+    /// k2, then k2 + k3.
+    middle: &'a mut StateVec,
+    end: StageEnd<'a>,
 }
 
-impl HotPath for Evaluate<'_> {
-    type Output = ();
-    #[inline(always)]
-    fn run<T: Tier>(self) {
-        *self.out = self.ev.evaluate(self.t, self.x);
-    }
-}
-
-/// Only the derivative of an evaluation: what an RK4 stage needs (its
-/// forces stay inside, not copied out).
-struct Derivative<'a> {
-    ev: &'a Evaluator,
-    t: f64,
-    x: &'a StateVec,
-}
-
-impl HotPath for Derivative<'_> {
+impl HotPath for Stage<'_> {
     type Output = StateVec;
     #[inline(always)]
     fn run<T: Tier>(self) -> StateVec {
-        self.ev.evaluate(self.t, self.x).dx
+        let k = self.ev.evaluate(self.t, self.x).dx;
+        let (x0, h, middle) = (self.x0, self.h, self.middle);
+        match self.end {
+            StageEnd::Second => {
+                *middle = k;
+                axpy(x0, 0.5 * h, &k)
+            }
+            StageEnd::Third => {
+                for j in 0..NX {
+                    middle[j] += k[j];
+                }
+                axpy(x0, h, &k)
+            }
+            StageEnd::Last(now) => {
+                let mut end = [0.0; NX];
+                for j in 0..NX {
+                    end[j] = (h / 6.0).mul_add((self.k1[j] + k[j]) + 2.0 * middle[j], x0[j]);
+                }
+                self.ev.end_of_step(self.t, x0, &mut end);
+                *now = self.ev.evaluate(self.t, &end);
+                end
+            }
+        }
     }
 }
 
@@ -912,6 +938,9 @@ struct CoilDrive {
     freewheel_v: [f64; LANES],
     /// 1, or 0 for an open coil circuit (fault injection): no current changes.
     conducts: [f64; LANES],
+    /// Whether a disabled amplifier's coil freewheels through its diodes
+    /// (which stop conducting at zero current, see `Evaluator::end_of_step`).
+    freewheels: [bool; MAGNETS],
 }
 
 /// Every magnet's place in the state: see [`Evaluator::stations_at`].
@@ -1046,7 +1075,7 @@ mod tests {
                     eprintln!("this CPU lacks {tier:?}: not compared");
                     break;
                 }
-                portable.advance_with::<Portable>();
+                portable.advance_with::<crate::isa::Portable>();
                 let (a, b) = (tiered.truth(), portable.truth());
                 let bits = |t: &Truth| -> Vec<u64> {
                     t.magnets
