@@ -89,6 +89,7 @@ fn run(
     let (kp_a_per_m, kd_a_s_per_m, ki_a_per_m_s) = (3000.0, 60.0, 20_000.0);
     // The derivative of the measured gap through a 200 Hz first-order filter.
     let alpha = 1.0 - (-2.0 * std::f64::consts::PI * 200.0 * period_s).exp();
+    let rate_hz = 1.0 / period_s;
     let mut last_gap = [p.gap.nominal_m; MAGNETS];
     let mut rate = [0.0; MAGNETS];
     let mut integral = [0.0; MAGNETS];
@@ -109,20 +110,30 @@ fn run(
         if record {
             result.sensed.push(*daq.plant().sensed());
         }
-        for i in 0..MAGNETS {
-            let gap = match feedback {
-                Feedback::Sensors => models.gap[i]
+        // The gaps first, then the feedback on all six at once (a loop the
+        // compiler vectorizes: the benchmark times the plant, not this).
+        let gap: [f64; MAGNETS] = match feedback {
+            Feedback::Sensors => std::array::from_fn(|i| {
+                models.gap[i]
                     .to_si(scan.ai_v[ix.gap[i]])
-                    .unwrap_or(last_gap[i]),
-                Feedback::TrueGaps => daq.plant().truth().magnets[i].gap_m,
-            };
-            rate[i] += alpha * ((gap - last_gap[i]) / period_s - rate[i]);
-            last_gap[i] = gap;
-            let error = gap - p.gap.nominal_m;
+                    .unwrap_or(last_gap[i])
+            }),
+            Feedback::TrueGaps => {
+                let truth = daq.plant().truth();
+                std::array::from_fn(|i| truth.magnets[i].gap_m)
+            }
+        };
+        let mut current = [0.0; MAGNETS];
+        for i in 0..MAGNETS {
+            rate[i] += alpha * ((gap[i] - last_gap[i]) * rate_hz - rate[i]);
+            last_gap[i] = gap[i];
+            let error = gap[i] - p.gap.nominal_m;
             integral[i] += error * period_s;
-            let current =
+            current[i] =
                 i0 + kp_a_per_m * error + kd_a_s_per_m * rate[i] + ki_a_per_m_s * integral[i];
-            out.ao_v[ix.current_command[i]] = models.current_command[i].to_volts(current);
+        }
+        for i in 0..MAGNETS {
+            out.ao_v[ix.current_command[i]] = models.current_command[i].to_volts(current[i]);
         }
         daq.write(&out).expect("sim write");
         if record {
