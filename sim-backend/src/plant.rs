@@ -309,8 +309,7 @@ impl Plant {
             plant.refresh_forces();
             plant.settle_flexible_modes();
         }
-        plant.refresh_forces();
-        plant.stepped();
+        plant.changed_outside_a_step();
         plant
     }
 
@@ -363,8 +362,7 @@ impl Plant {
         self.coil_open[i] = open;
         if open {
             self.x[CURRENT + i] = 0.0;
-            self.refresh_forces();
-            self.stepped();
+            self.changed_outside_a_step();
         }
     }
 
@@ -410,8 +408,8 @@ impl Plant {
         let mut k1 = self.now.dx;
         k1[CURRENT..].copy_from_slice(&self.ev.coils(&self.now.forces).1[..MAGNETS]);
         let x1 = axpy(&x0, 0.5 * h, &k1);
-        let mut middle = [0.0; NX];
-        let mut stage = |t, x: &StateVec, end| {
+        let (mut x2, mut x3, mut middle) = ([0.0; NX], [0.0; NX], [0.0; NX]);
+        let mut stage = |t, x: &StateVec, out: &mut StateVec, end| {
             let work = Stage {
                 ev: &self.ev,
                 t,
@@ -420,17 +418,19 @@ impl Plant {
                 h,
                 k1: &k1,
                 middle: &mut middle,
+                out,
                 end,
             };
             // SAFETY: the callers run in tier `T` (Advance).
             unsafe { T::run(work) }
         };
-        let x2 = stage(t + 0.5 * h, &x1, StageEnd::Second);
-        let x3 = stage(t + 0.5 * h, &x2, StageEnd::Third);
+        stage(t + 0.5 * h, &x1, &mut x2, StageEnd::Second);
+        stage(t + 0.5 * h, &x2, &mut x3, StageEnd::Third);
         // The last stage also ends the step (Evaluator::end_of_step) and
-        // evaluates the model there, into `now`: the next step's first stage
-        // and what the sensors see.
-        self.x = stage(t + h, &x3, StageEnd::Last(&mut self.now));
+        // evaluates the model there, into `now` (the next step's first
+        // stage) and `sensed`.
+        let last = StageEnd::Last(&mut self.now, &mut self.sensed);
+        stage(t + h, &x3, &mut self.x, last);
         self.t = t + h;
         self.refresh_anchors();
     }
@@ -442,6 +442,14 @@ impl Plant {
     fn refresh_forces(&mut self) {
         self.now = self.ev.evaluate(self.t, &self.x);
         self.refresh_anchors();
+    }
+
+    /// After the state changed outside a step (at the start, a coil
+    /// opened): its forces, what the sensors see, and the step's bookkeeping.
+    fn changed_outside_a_step(&mut self) {
+        self.refresh_forces();
+        self.sensed = self.ev.sensed(&self.x, &self.now);
+        self.stepped();
     }
 
     /// The amplifiers' inputs and state for the step about to be taken,
@@ -464,7 +472,11 @@ impl Plant {
                 d.gain_v_per_a[i] = m.amplifier_gain_v_per_a;
             } else {
                 d.freewheel_v[i] = -m.bus_voltage_v * sign;
-                d.freewheels[i] = self.ev.config.drive == Drive::Amplifier;
+                d.freewheels[i] = if self.ev.config.drive == Drive::Amplifier {
+                    1.0
+                } else {
+                    0.0
+                };
             }
             d.conducts[i] = if self.coil_open[i] { 0.0 } else { 1.0 };
         }
@@ -510,42 +522,20 @@ impl Plant {
         c
     }
 
-    /// After a step: the old truth is gone, what the sensors see is worked
-    /// out (in the caller's tier), and new rail contacts are counted.
+    /// After a step (whose last stage worked out what the sensors see) or
+    /// a change of state outside one: the old truth is gone, and new rail
+    /// contacts are counted.
     #[inline(always)]
     fn stepped(&mut self) {
         self.truth.take();
-        let f = &self.now.forces;
-        let accel = self.station_accelerations();
-        let six = |lanes: &[f64; LANES]| -> [f64; MAGNETS] { std::array::from_fn(|i| lanes[i]) };
-        self.sensed = SensedState {
-            gap_m: six(&f.gap_m),
-            gap_rate_m_s: six(&f.gap_rate_m_s),
-            flux_density_t: six(&f.flux_density_t),
-            accel_m_s2: six(&accel),
-            current_a: six(&f.current_a),
-            lateral_m: self.x[3],
-            yaw_rad: self.x[4],
-        };
         for i in 0..MAGNETS {
-            let on_rail = f.gap_m[i] < 0.0;
+            let on_rail = self.sensed.gap_m[i] < 0.0;
             if on_rail && !self.on_rail[i] {
                 self.contacts.rail_contacts[i] += 1;
                 self.contacts.first_rail_contact_s.get_or_insert(self.t);
             }
             self.on_rail[i] = on_rail;
         }
-    }
-
-    /// Each station's vertical acceleration (the output matrix of
-    /// `stations_at` on the accelerations), all lanes at once.
-    #[inline(always)]
-    fn station_accelerations(&self) -> [f64; LANES] {
-        let mut accel_m_s2 = [0.0; LANES];
-        for (i, a) in accel_m_s2.iter_mut().enumerate() {
-            *a = self.ev.layout.vertical(&self.now.dx, NQ, i, 0.0);
-        }
-        accel_m_s2
     }
 
     /// The truth at the present state.
@@ -740,20 +730,40 @@ impl Evaluator {
         (voltage, rate)
     }
 
+    /// What the sensors see in state `x`, evaluated as `e`.
+    #[inline(always)]
+    fn sensed(&self, x: &StateVec, e: &Evaluation) -> SensedState {
+        let f = &e.forces;
+        let six = |lanes: &[f64; LANES]| -> [f64; MAGNETS] { std::array::from_fn(|i| lanes[i]) };
+        // Each station's vertical acceleration: the output matrix of
+        // `stations_at` on the accelerations.
+        let accel_m_s2 = std::array::from_fn(|i| self.layout.vertical(&e.dx, NQ, i, 0.0));
+        SensedState {
+            gap_m: six(&f.gap_m),
+            gap_rate_m_s: six(&f.gap_rate_m_s),
+            flux_density_t: six(&f.flux_density_t),
+            accel_m_s2,
+            current_a: six(&f.current_a),
+            lateral_m: x[3],
+            yaw_rad: x[4],
+        }
+    }
+
     /// What the end of a step does to its state `x` at `t` (started from
     /// `x0`) before it is evaluated: a disabled amplifier's diodes stop
     /// conducting when the current reaches zero, so the decay never
-    /// overshoots into the other sign; an open coil carries no current; and
-    /// the holds of [`Self::hold`].
+    /// overshoots into the other sign; and the holds of [`Self::hold`]. (An
+    /// open coil's current stays at the zero `Plant::set_coil_open` gave
+    /// it: its rate is multiplied by `CoilDrive::conducts`.)
     #[inline(always)]
     fn end_of_step(&self, t: f64, x0: &StateVec, x: &mut StateVec) {
         let d = &self.drive;
         for i in 0..MAGNETS {
             let (before, after) = (x0[CURRENT + i], x[CURRENT + i]);
-            let stopped = d.freewheels[i] && (before == 0.0 || after.signum() != before.signum());
-            if stopped || d.conducts[i] == 0.0 {
-                x[CURRENT + i] = 0.0;
-            }
+            // Masks and one select: the loop stays vectorized.
+            let crossed = before == 0.0 || after.is_sign_negative() != before.is_sign_negative();
+            let stopped = d.freewheels[i] == 1.0 && crossed;
+            x[CURRENT + i] = if stopped { 0.0 } else { after };
         }
         self.hold(t, x);
     }
@@ -857,9 +867,9 @@ enum StageEnd<'a> {
     /// k3: added to k2, and the fourth stage's state x0 + h k3 returned.
     Third,
     /// k4: the step's end, x0 + h/6 (k1 + 2 (k2 + k3) + k4) (as
-    /// [`Evaluator::end_of_step`] leaves it), returned, and its evaluation
-    /// written into the given one (the next step's first stage).
-    Last(&'a mut Evaluation),
+    /// [`Evaluator::end_of_step`] leaves it), its evaluation (the next
+    /// step's first stage) and what the sensors see there.
+    Last(&'a mut Evaluation, &'a mut SensedState),
 }
 
 /// An RK4 stage after the first as hot-path work: the derivative at `x`,
@@ -878,34 +888,40 @@ struct Stage<'a> {
     k1: &'a StateVec,
     /// k2, then k2 + k3.
     middle: &'a mut StateVec,
+    /// The next stage's state, or the step's end: written in place (a
+    /// returned state would be read back from its slot by the caller, wider
+    /// than its pieces were written).
+    out: &'a mut StateVec,
     end: StageEnd<'a>,
 }
 
 impl HotPath for Stage<'_> {
-    type Output = StateVec;
+    type Output = ();
     #[inline(always)]
-    fn run<T: Tier>(self) -> StateVec {
+    fn run<T: Tier>(self) {
         let k = self.ev.evaluate(self.t, self.x).dx;
-        let (x0, h, middle) = (self.x0, self.h, self.middle);
+        let (x0, h, middle, out) = (self.x0, self.h, self.middle, self.out);
         match self.end {
             StageEnd::Second => {
                 *middle = k;
-                axpy(x0, 0.5 * h, &k)
+                *out = axpy(x0, 0.5 * h, &k);
             }
             StageEnd::Third => {
                 for j in 0..NX {
                     middle[j] += k[j];
                 }
-                axpy(x0, h, &k)
+                *out = axpy(x0, h, &k);
             }
-            StageEnd::Last(now) => {
-                let mut end = [0.0; NX];
+            StageEnd::Last(now, sensed) => {
                 for j in 0..NX {
-                    end[j] = (h / 6.0).mul_add((self.k1[j] + k[j]) + 2.0 * middle[j], x0[j]);
+                    out[j] = (h / 6.0).mul_add((self.k1[j] + k[j]) + 2.0 * middle[j], x0[j]);
                 }
-                self.ev.end_of_step(self.t, x0, &mut end);
-                *now = self.ev.evaluate(self.t, &end);
-                end
+                self.ev.end_of_step(self.t, x0, out);
+                // Worked out from the evaluation while it is at hand (read
+                // back from the plant, its pieces' stores stalled the loads).
+                let at_end = self.ev.evaluate(self.t, out);
+                *sensed = self.ev.sensed(out, &at_end);
+                *now = at_end;
             }
         }
     }
@@ -938,9 +954,9 @@ struct CoilDrive {
     freewheel_v: [f64; LANES],
     /// 1, or 0 for an open coil circuit (fault injection): no current changes.
     conducts: [f64; LANES],
-    /// Whether a disabled amplifier's coil freewheels through its diodes
-    /// (which stop conducting at zero current, see `Evaluator::end_of_step`).
-    freewheels: [bool; MAGNETS],
+    /// 1 where a disabled amplifier's coil freewheels through its diodes
+    /// (which stop conducting at zero current, see `Evaluator::end_of_step`), else 0.
+    freewheels: [f64; LANES],
 }
 
 /// Every magnet's place in the state: see [`Evaluator::stations_at`].
@@ -1040,6 +1056,35 @@ mod tests {
             amplifier_enabled: [true, true, true, true, true, false],
         });
         plant
+    }
+
+    /// A disabled amplifier's coil freewheels against the bus through its
+    /// diodes: the current decays to zero and stays there, never reversing.
+    /// An open coil carries no current at all.
+    #[test]
+    fn a_freewheeling_current_stops_at_zero_and_an_open_coil_carries_none() {
+        let mut plant = busy_plant();
+        plant.set_coil_open(2, true);
+        let mut stopped_s = None;
+        for _ in 0..2000 {
+            plant.advance();
+            let (s, t) = (*plant.sensed(), plant.time_s());
+            assert_eq!(s.current_a[2], 0.0, "open coil at {t} s");
+            // Magnet 6's amplifier is disabled (it starts at 12.6 A).
+            let freewheeling_a = s.current_a[5];
+            assert!(
+                freewheeling_a >= 0.0,
+                "reversed at {t} s: {freewheeling_a} A"
+            );
+            if freewheeling_a == 0.0 {
+                stopped_s.get_or_insert(t);
+            } else {
+                assert!(stopped_s.is_none(), "flowed again at {t} s");
+            }
+        }
+        // L / (bus voltage) per ampere: some 30 ms from 12.6 A.
+        let stopped_s = stopped_s.expect("the current stopped");
+        assert!((0.005..0.1).contains(&stopped_s), "{stopped_s} s");
     }
 
     /// What the sensors read each scan and the truth built on request are
