@@ -455,14 +455,18 @@ fn a_client_that_stops_reading_is_dropped_and_does_not_delay_another() {
     let mut stalled = server.client();
     let mut reader = server.client();
     let mut op = server.client();
-    let sub = json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": 1000});
-    assert_ok(&stalled.req(sub.clone()));
-    assert_ok(&reader.req(sub));
+    // The stalled client asks for twenty times the reader's lines. The
+    // reader must drain its own as fast as a lockstep run makes them, on a
+    // machine that runs the other tests beside it: at 50 Hz its queue holds
+    // over half the run, at 1000 Hz a thirtieth (seen to overflow in CI).
+    let sub = |rate_hz: u32| json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": rate_hz});
+    assert_ok(&stalled.req(sub(1000)));
+    assert_ok(&reader.req(sub(50)));
     op.operate();
     assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
     // The reader gets the whole run while the stalled client reads nothing.
     let windows = reader.windows_until_finished();
-    assert!(windows.len() > 1000, "{} windows", windows.len());
+    assert!(windows.len() > 300, "{} windows", windows.len());
     for w in &windows {
         check_window(w);
     }
@@ -481,10 +485,11 @@ fn a_client_that_stops_reading_is_dropped_and_does_not_delay_another() {
         }
         line.clear();
     }
+    // Undropped, it would have had twenty windows for each of the reader's.
     assert!(
-        got < windows.len(),
+        got < 10 * windows.len(),
         "the stalled client got {got} of {}",
-        windows.len()
+        20 * windows.len()
     );
     let s = op.simple("status");
     assert_eq!(s["clients"].as_array().unwrap().len(), 2, "{s}");
