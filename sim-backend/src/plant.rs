@@ -436,9 +436,9 @@ impl Plant {
     }
 
     /// The forces and the derivative at the present state, then new anchors
-    /// where it has moved away from them.
-    /// (Outside the step, in the build's baseline tier: at the start, and
-    /// when a fault or an ideal current source changes the state.)
+    /// where it has moved away from them. Outside a step, in the build's
+    /// baseline tier: at the start, and when a fault or an ideal current
+    /// source changes the state.
     fn refresh_forces(&mut self) {
         self.now = self.ev.evaluate(self.t, &self.x);
         self.refresh_anchors();
@@ -862,9 +862,9 @@ impl HotPath for Advance<'_> {
 /// Which RK4 stage a [`Stage`] evaluates, and so what it makes of its derivative k.
 #[derive(Debug)]
 enum StageEnd<'a> {
-    /// k2: kept, and the third stage's state x0 + h/2 k2 returned.
+    /// k2: kept, and the third stage's state x0 + h/2 k2 written out.
     Second,
-    /// k3: added to k2, and the fourth stage's state x0 + h k3 returned.
+    /// k3: added to k2, and the fourth stage's state x0 + h k3 written out.
     Third,
     /// k4: the step's end, x0 + h/6 (k1 + 2 (k2 + k3) + k4) (as
     /// [`Evaluator::end_of_step`] leaves it), its evaluation (the next
@@ -877,7 +877,9 @@ enum StageEnd<'a> {
 /// is written piece by piece (scalars, pairs, fours); used in the same
 /// call, its pieces go straight into the sums, where a caller reading it
 /// back from a return slot eight lanes at a time would wait for each
-/// piece's store to land first (a store-forwarding stall, three a step).
+/// piece's store to land first (a failed store forwarding). For the same
+/// reason the stage writes its state where it goes, and the last one works
+/// out what the sensors see from the evaluation it has just made.
 struct Stage<'a> {
     ev: &'a Evaluator,
     t: f64,
@@ -917,8 +919,6 @@ impl HotPath for Stage<'_> {
                     out[j] = (h / 6.0).mul_add((self.k1[j] + k[j]) + 2.0 * middle[j], x0[j]);
                 }
                 self.ev.end_of_step(self.t, x0, out);
-                // Worked out from the evaluation while it is at hand (read
-                // back from the plant, its pieces' stores stalled the loads).
                 let at_end = self.ev.evaluate(self.t, out);
                 *sensed = self.ev.sensed(out, &at_end);
                 *now = at_end;
