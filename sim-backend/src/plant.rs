@@ -378,7 +378,14 @@ impl Plant {
             // The truth stays the last step's: the new currents act from
             // the next step's first stage on.
             self.truth();
-            self.x[CURRENT..].copy_from_slice(&inputs.current_command_a);
+            for i in 0..MAGNETS {
+                // An open coil carries none, whatever the source asks for.
+                self.x[CURRENT + i] = if self.coil_open[i] {
+                    0.0
+                } else {
+                    inputs.current_command_a[i]
+                };
+            }
             // The next step's first stage starts from the forces at these currents.
             self.refresh_forces();
         }
@@ -403,8 +410,9 @@ impl Plant {
         let t = self.t;
         let x0 = self.x;
         self.ev.drive = self.coil_drive();
-        // The first stage's forces and mechanics are the present ones
-        // (refresh_forces has them); only the coils see the new inputs.
+        // The first stage's forces and mechanics are the present ones (the
+        // last step's last stage, or refresh_forces, left them in `now`);
+        // only the coils see the new inputs.
         let mut k1 = self.now.dx;
         k1[CURRENT..].copy_from_slice(&self.ev.coils(&self.now.forces).1[..MAGNETS]);
         let x1 = axpy(&x0, 0.5 * h, &k1);
@@ -754,7 +762,8 @@ impl Evaluator {
     /// conducting when the current reaches zero, so the decay never
     /// overshoots into the other sign; and the holds of [`Self::hold`]. (An
     /// open coil's current stays at the zero `Plant::set_coil_open` gave
-    /// it: its rate is multiplied by `CoilDrive::conducts`.)
+    /// it: its rate is multiplied by `CoilDrive::conducts`, and an ideal
+    /// current source's command does not reach it, see `Plant::set_inputs`.)
     #[inline(always)]
     fn end_of_step(&self, t: f64, x0: &StateVec, x: &mut StateVec) {
         let d = &self.drive;
@@ -1085,6 +1094,44 @@ mod tests {
         // L / (bus voltage) per ampere: some 30 ms from 12.6 A.
         let stopped_s = stopped_s.expect("the current stopped");
         assert!((0.005..0.1).contains(&stopped_s), "{stopped_s} s");
+    }
+
+    /// An ideal current source drives no current through an open coil: the
+    /// coil neither carries it nor pulls, before or after a step.
+    #[test]
+    fn an_ideal_current_source_drives_nothing_through_an_open_coil() {
+        let p = BogieParams::odu_bogie().expect("parameter file");
+        let mut plant = Plant::new(
+            BogieModel::new(&p, StaggerLayout::Centred).expect("model"),
+            PlantConfig {
+                drive: Drive::IdealCurrent,
+                substeps: 1,
+                period_s: 1.0 / p.sensors.sample_rate_hz,
+                initial: InitialState::Levitated {
+                    gap_m: 0.010,
+                    lateral_m: 0.0,
+                    current_a: [12.3; MAGNETS],
+                },
+                disturbances: Disturbances::default(),
+            },
+        );
+        plant.set_coil_open(1, true);
+        for _ in 0..3 {
+            plant.set_inputs(&PlantInputs {
+                current_command_a: [12.6; MAGNETS],
+                ..PlantInputs::default()
+            });
+            // What the next step's first stage starts from.
+            let first_stage = &plant.now.forces;
+            assert_eq!(
+                (first_stage.current_a[1], first_stage.lift_n[1]),
+                (0.0, 0.0)
+            );
+            plant.advance();
+            let m = &plant.truth().magnets;
+            assert_eq!((m[1].current_a, m[1].force_z_n), (0.0, 0.0));
+            assert_eq!(m[0].current_a, 12.6);
+        }
     }
 
     /// What the sensors read each scan and the truth built on request are
