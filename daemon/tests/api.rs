@@ -464,11 +464,20 @@ fn a_client_that_stops_reading_is_dropped_and_does_not_delay_another() {
     assert_ok(&reader.req(sub(50)));
     op.operate();
     assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
-    // The reader gets the whole run while the stalled client reads nothing.
+    // The reader gets the whole run, every window in order, while the
+    // stalled client reads nothing: it is never held up behind it (a
+    // writer blocked on the stalled socket would end in the read timeout)
+    // and loses no line to it (a full queue would have dropped it too).
     let windows = reader.windows_until_finished();
     assert!(windows.len() > 300, "{} windows", windows.len());
     for w in &windows {
         check_window(w);
+    }
+    for pair in windows.windows(2) {
+        let tick = |w: &Value| w["tick"].as_u64().unwrap();
+        if pair[1]["tap_dropped"] == json!(0) {
+            assert_eq!(tick(&pair[1]), tick(&pair[0]) + 200, "10 kHz / 50 Hz");
+        }
     }
     let last = wait_for_run_end(&mut op);
     assert_eq!(last["succeeded"], json!(true), "{last}");
