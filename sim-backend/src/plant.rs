@@ -997,30 +997,32 @@ mod tests {
 
     /// An ideal current source: a new current set between steps acts from
     /// the next step's first RK4 stage (its forces are those at the new current).
+    /// The centred bogie levitated at 10 mm on an ideal current source.
+    fn on_an_ideal_current_source(current_a: f64) -> Plant {
+        let p = BogieParams::odu_bogie().expect("parameter file");
+        Plant::new(
+            BogieModel::new(&p, StaggerLayout::Centred).expect("model"),
+            PlantConfig {
+                drive: Drive::IdealCurrent,
+                substeps: 1,
+                period_s: 1.0 / p.sensors.sample_rate_hz,
+                initial: InitialState::Levitated {
+                    gap_m: 0.010,
+                    lateral_m: 0.0,
+                    current_a: [current_a; MAGNETS],
+                },
+                disturbances: Disturbances::default(),
+            },
+        )
+    }
+
     #[test]
     fn an_ideal_current_takes_effect_from_the_next_steps_first_stage() {
-        let p = BogieParams::odu_bogie().expect("parameter file");
-        let start_at = |current_a: f64| {
-            Plant::new(
-                BogieModel::new(&p, StaggerLayout::Centred).expect("model"),
-                PlantConfig {
-                    drive: Drive::IdealCurrent,
-                    substeps: 1,
-                    period_s: 1.0 / p.sensors.sample_rate_hz,
-                    initial: InitialState::Levitated {
-                        gap_m: 0.010,
-                        lateral_m: 0.0,
-                        current_a: [current_a; MAGNETS],
-                    },
-                    disturbances: Disturbances::default(),
-                },
-            )
-        };
         let inputs = PlantInputs {
             current_command_a: [13.0; MAGNETS],
             ..PlantInputs::default()
         };
-        let mut switched = start_at(12.0);
+        let mut switched = on_an_ideal_current_source(12.0);
         switched.set_inputs(&inputs);
         let mut fresh = switched.clone();
         fresh.refresh_forces();
@@ -1100,21 +1102,7 @@ mod tests {
     /// coil neither carries it nor pulls, before or after a step.
     #[test]
     fn an_ideal_current_source_drives_nothing_through_an_open_coil() {
-        let p = BogieParams::odu_bogie().expect("parameter file");
-        let mut plant = Plant::new(
-            BogieModel::new(&p, StaggerLayout::Centred).expect("model"),
-            PlantConfig {
-                drive: Drive::IdealCurrent,
-                substeps: 1,
-                period_s: 1.0 / p.sensors.sample_rate_hz,
-                initial: InitialState::Levitated {
-                    gap_m: 0.010,
-                    lateral_m: 0.0,
-                    current_a: [12.3; MAGNETS],
-                },
-                disturbances: Disturbances::default(),
-            },
-        );
+        let mut plant = on_an_ideal_current_source(12.3);
         plant.set_coil_open(1, true);
         for _ in 0..3 {
             plant.set_inputs(&PlantInputs {
