@@ -357,7 +357,8 @@ impl Plant {
     }
 
     /// Opens (or closes again) magnet `i`'s coil circuit (0-based): an open
-    /// coil carries no current from the next step on, whatever its amplifier does.
+    /// coil carries no current from now on, whatever its amplifier or an
+    /// ideal current source asks for.
     pub fn set_coil_open(&mut self, i: usize, open: bool) {
         self.coil_open[i] = open;
         if open {
