@@ -303,7 +303,7 @@ impl Plant {
             now: Evaluation::default(),
             coil_open: [false; MAGNETS],
         };
-        plant.apply_holds();
+        plant.ev.hold(plant.t, &mut plant.x);
         if levitated {
             // Anchors at the start, for the iteration.
             plant.refresh_forces();
@@ -490,11 +490,6 @@ impl Plant {
             d.conducts[i] = if self.coil_open[i] { 0.0 } else { 1.0 };
         }
         d
-    }
-
-    /// The holds of [`Evaluator::hold`] on the present state.
-    fn apply_holds(&mut self) {
-        self.ev.hold(self.t, &mut self.x);
     }
 
     /// Takes a new anchor for each magnet whose present state lies too far
