@@ -10,10 +10,16 @@
 //! Goals: >= 200x real time on one core; gaps and currents within 0.1 % of the
 //! 4x finer run over the same simulated second.
 //!
-//! It also says where the time goes: the plant alone, replaying the inputs a
-//! closed-loop run gave it (so the same trajectory, the same work), the
-//! sensor chain alone on what that run's sensors saw, and the rest (the `SimDaq` glue
-//! and this feedback).
+//! The speed is the simulator's: the full plant through `SimDaq`, driven by
+//! the output frames a closed-loop run wrote (the same trajectory, the same
+//! work, without this feedback's time, which is a controller's and not the
+//! plant's). The closed loop itself is timed too and printed beside it:
+//! there each scan also waits for the feedback worked out from the scan
+//! before it.
+//!
+//! It also says where the time goes: the plant alone, replaying the inputs
+//! the closed-loop run gave it, the sensor chain alone on what that run's
+//! sensors saw, and the rest (the `SimDaq` glue).
 
 use std::time::Instant;
 
@@ -31,6 +37,8 @@ struct Run {
     currents_a: Vec<[f64; MAGNETS]>,
     /// What the plant held after each tick's write, and its truth before it.
     inputs: Vec<PlantInputs>,
+    /// What the feedback wrote each tick.
+    frames: Vec<OutputFrame>,
     sensed: Vec<SensedState>,
     wall_s: f64,
 }
@@ -63,6 +71,19 @@ fn levitated_plant(p: &BogieParams, substeps: usize) -> (Plant, f64) {
     (plant, i0)
 }
 
+/// The levitated plant behind a lockstep `SimDaq`, and its equilibrium currents.
+fn levitated_daq(p: &BogieParams, map: &ChannelMap, substeps: usize) -> (SimDaq, f64) {
+    let (plant, i0) = levitated_plant(p, substeps);
+    let daq = SimDaq::new(
+        plant,
+        sensor_chain(p),
+        map,
+        CurrentCommand::from_params(p),
+        Pacing::Lockstep,
+    );
+    (daq, i0)
+}
+
 fn sensor_chain(p: &BogieParams) -> SensorChain {
     SensorChain::new(p, SensorSet::nominal(p), 7)
 }
@@ -74,16 +95,8 @@ fn run(
     feedback: Feedback,
     record: bool,
 ) -> Run {
-    let (plant, i0) = levitated_plant(p, substeps);
-    let period_s = plant.config().period_s;
-    let sensors = sensor_chain(p);
-    let mut daq = SimDaq::new(
-        plant,
-        sensors,
-        map,
-        CurrentCommand::from_params(p),
-        Pacing::Lockstep,
-    );
+    let (mut daq, i0) = levitated_daq(p, map, substeps);
+    let period_s = daq.plant().config().period_s;
     let models = SensorModels::nominal(p);
     let ix = map.index;
     let (kp_a_per_m, kd_a_s_per_m, ki_a_per_m_s) = (3000.0, 60.0, 20_000.0);
@@ -101,6 +114,7 @@ fn run(
         gaps_m: Vec::with_capacity(ticks),
         currents_a: Vec::with_capacity(ticks),
         inputs: Vec::with_capacity(ticks),
+        frames: Vec::with_capacity(ticks),
         sensed: Vec::with_capacity(ticks),
         wall_s: 0.0,
     };
@@ -138,6 +152,7 @@ fn run(
         daq.write(&out).expect("sim write");
         if record {
             result.inputs.push(*daq.plant().inputs());
+            result.frames.push(out);
             let truth = daq.plant().truth();
             result
                 .gaps_m
@@ -149,6 +164,25 @@ fn run(
     }
     result.wall_s = start.elapsed().as_secs_f64();
     result
+}
+
+/// Seconds the full plant takes through `SimDaq` (scan, then write), driven
+/// by the frames `recorded`'s feedback wrote.
+fn full_plant_s(p: &BogieParams, map: &ChannelMap, recorded: &Run) -> f64 {
+    let (mut daq, _) = levitated_daq(p, map, 1);
+    let mut scan = InputScan::default();
+    let start = Instant::now();
+    for frame in &recorded.frames {
+        daq.read_scan(&mut scan).expect("sim read");
+        daq.write(frame).expect("sim write");
+    }
+    let wall_s = start.elapsed().as_secs_f64();
+    // The replay took the recorded path (so it did the same work).
+    assert_eq!(
+        daq.plant().sensed(),
+        recorded.sensed.last().expect("a recorded run")
+    );
+    wall_s
 }
 
 /// Seconds the plant alone takes to replay `recorded`'s inputs (as `SimDaq`
@@ -238,11 +272,12 @@ fn largest_relative_deviation(a: &[[f64; MAGNETS]], b: &[[f64; MAGNETS]]) -> f64
 fn main() {
     let p = BogieParams::odu_bogie().expect("parameter file");
     let map = ChannelMap::lab().expect("channel map");
-    // Warm up, then take the best of five (the least disturbed by the machine).
-    run(&p, &map, 1, Feedback::Sensors, false);
-    let best_wall_s = best_of_five(|| run(&p, &map, 1, Feedback::Sensors, false).wall_s);
-    let speed = SIMULATED_S / best_wall_s;
+    // The closed-loop run to replay (also the warm-up), then the best of
+    // five of each timing (the least disturbed by the machine).
     let recorded = run(&p, &map, 1, Feedback::Sensors, true);
+    let best_wall_s = best_of_five(|| full_plant_s(&p, &map, &recorded));
+    let speed = SIMULATED_S / best_wall_s;
+    let closed_loop_s = best_of_five(|| run(&p, &map, 1, Feedback::Sensors, false).wall_s);
     let plant_s = best_of_five(|| plant_alone_s(&p, &recorded));
     let sensors_s = best_of_five(|| sensors_alone_s(&p, &recorded));
     let scans = SIMULATED_S * p.sensors.sample_rate_hz;
@@ -260,6 +295,11 @@ fn main() {
         "  speed: {speed:.0}x real time ({:.3} us per scan)   goal: >= 200x",
         best_wall_s / scans * 1e6
     );
+    println!(
+        "  (in closed loop, each scan waiting for this bench's feedback on the one before: {:.0}x, {:.3} us per scan)",
+        SIMULATED_S / closed_loop_s,
+        closed_loop_s / scans * 1e6
+    );
     if let Some(ghz) = core_clock_ghz() {
         println!(
             "  core clock {ghz:.2} GHz (a dependent multiply chain): {:.0} cycles per scan; 200x at this clock needs {:.0}",
@@ -268,7 +308,7 @@ fn main() {
         );
     }
     println!(
-        "  ns per scan: plant {:.0}, sensor chain {:.0}, the rest (SimDaq glue, feedback) {:.0}",
+        "  ns per scan: plant {:.0}, sensor chain {:.0}, the rest (SimDaq glue) {:.0}",
         plant_s / scans * 1e9,
         sensors_s / scans * 1e9,
         (best_wall_s - plant_s - sensors_s) / scans * 1e9
