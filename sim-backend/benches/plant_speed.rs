@@ -166,6 +166,14 @@ fn run(
     result
 }
 
+/// A replay ended where `recorded` did, so it took the same path and did the same work.
+fn assert_took_the_recorded_path(plant: &Plant, recorded: &Run) {
+    assert_eq!(
+        plant.sensed(),
+        recorded.sensed.last().expect("a recorded run")
+    );
+}
+
 /// Seconds the full plant takes through `SimDaq` (scan, then write), driven
 /// by the frames `recorded`'s feedback wrote.
 fn full_plant_s(p: &BogieParams, map: &ChannelMap, recorded: &Run) -> f64 {
@@ -177,11 +185,7 @@ fn full_plant_s(p: &BogieParams, map: &ChannelMap, recorded: &Run) -> f64 {
         daq.write(frame).expect("sim write");
     }
     let wall_s = start.elapsed().as_secs_f64();
-    // The replay took the recorded path (so it did the same work).
-    assert_eq!(
-        daq.plant().sensed(),
-        recorded.sensed.last().expect("a recorded run")
-    );
+    assert_took_the_recorded_path(daq.plant(), recorded);
     wall_s
 }
 
@@ -197,11 +201,7 @@ fn plant_alone_s(p: &BogieParams, recorded: &Run) -> f64 {
         plant.set_inputs(inputs);
     }
     let wall_s = start.elapsed().as_secs_f64();
-    // The replay took the recorded path (so it did the same work).
-    assert_eq!(
-        plant.sensed(),
-        recorded.sensed.last().expect("a recorded run")
-    );
+    assert_took_the_recorded_path(&plant, recorded);
     wall_s
 }
 
