@@ -35,8 +35,9 @@ pub struct MagnetModel {
     inv_saturation_flux_density_t: f64,
 }
 
-/// How far (relative gap change, and change of y/z) [`MagnetModel::at_near`]
-/// expands around an anchor before it evaluates exactly.
+/// How far (relative gap change, and change of w = y/z over the radius
+/// sqrt(1 + w^2) of its series) [`MagnetModel::at_near`] expands around an
+/// anchor before it evaluates exactly.
 pub const ANCHOR_REACH: f64 = 1e-2;
 /// How far an anchor may fall behind (a point's [`PointBank::anchor_distance`])
 /// before a user should take a new one.
@@ -58,15 +59,16 @@ fn ln1p_small(x: f64) -> f64 {
     x * high.mul_add(x4, mid.mul_add(x2, low))
 }
 
-/// `atan(x)` for |x| <= 1e-2 by its series to x^7 (error below 1e-18),
-/// `x ((1 - x^2/3) + x^4 (1/5 - x^2/7))`, grouped as [`ln1p_small`].
+/// The order of the series in `w - w0` of `atan w` and `ln(1 + w^2)`.
+const LATERAL_ORDER: usize = 7;
+
+/// `c0 + sum a[k-1] x^k` (k = 1..7), given x^2 and x^4: Estrin's grouping,
+/// four fused multiply-adds deep, as [`ln1p_small`].
 #[inline(always)]
-fn atan_small(x: f64) -> f64 {
-    let x2 = x * x;
-    let x4 = x2 * x2;
-    let low = (-1.0f64 / 3.0).mul_add(x2, 1.0);
-    let high = (-1.0f64 / 7.0).mul_add(x2, 0.2);
-    x * high.mul_add(x4, low)
+fn series7(c0: f64, a: &[f64; LATERAL_ORDER], x: f64, x2: f64, x4: f64) -> f64 {
+    let low = a[3].mul_add(x, a[2]).mul_add(x2, a[1].mul_add(x, a[0]));
+    let high = a[6].mul_add(x2, a[5].mul_add(x, a[4]));
+    x.mul_add(high.mul_add(x4, low), c0)
 }
 
 /// `(1 + x)^(-1/8)` in the operating range (x = (B / B_sat)^8 below 1e-2,
@@ -102,21 +104,16 @@ pub fn smaller(a: f64, b: f64) -> f64 {
     }
 }
 
-/// The largest of `values` (distances, non-negative), so a loop over
-/// magnets tests once whether any needs its exact form. Halved pairwise, so
-/// the maxima run across whole vector registers.
+/// Whether `test` holds for any of `values`, so a loop over magnets tests
+/// once whether any needs its exact form. Every lane is tested (no early
+/// exit), so the tests are one vector compare and the answer one mask test.
 #[inline(always)]
-pub fn farthest<const N: usize>(values: &[f64; N]) -> f64 {
-    let mut v = *values;
-    let mut n = N;
-    while n > 1 {
-        let half = n / 2;
-        for i in 0..half {
-            v[i] = larger(v[i], v[i + n - half]);
-        }
-        n -= half;
+pub fn any_lane<const N: usize>(values: &[f64; N], test: impl Fn(f64) -> bool) -> bool {
+    let mut any = false;
+    for &v in values {
+        any |= test(v);
     }
-    larger(v[0], 0.0)
+    any
 }
 
 /// `(1 + x)^(-1/8)` by three square roots.
@@ -141,7 +138,13 @@ pub struct LawTerms {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MagnetAnchor {
     terms: LawTerms,
-    inv_one_plus_w2: f64,
+    /// 1 / sqrt(1 + w0^2): the series in w - w0 converge within sqrt(1 + w0^2),
+    /// the distance from w0 to the poles of `atan` and `ln(1 + w^2)` at +-i.
+    inv_lateral_radius: f64,
+    /// Taylor coefficients of `atan w` and of `ln(1 + w^2)` at w0, of
+    /// (w - w0)^1 to (w - w0)^7.
+    atan_series: [f64; LATERAL_ORDER],
+    ln1p_w2_series: [f64; LATERAL_ORDER],
 }
 
 /// `N` magnets' anchors, one array per term, so that [`MagnetModel::points_near`]
@@ -154,7 +157,10 @@ pub struct AnchorBank<const N: usize> {
     atan_w: [f64; N],
     ln1p_w2: [f64; N],
     ln_gap: [f64; N],
-    inv_one_plus_w2: [f64; N],
+    inv_lateral_radius: [f64; N],
+    /// Coefficient by coefficient across the slots.
+    atan_series: [[f64; N]; LATERAL_ORDER],
+    ln1p_w2_series: [[f64; N]; LATERAL_ORDER],
 }
 
 impl<const N: usize> AnchorBank<N> {
@@ -167,7 +173,9 @@ impl<const N: usize> AnchorBank<N> {
             atan_w: [0.0; N],
             ln1p_w2: [0.0; N],
             ln_gap: [0.0; N],
-            inv_one_plus_w2: [0.0; N],
+            inv_lateral_radius: [0.0; N],
+            atan_series: [[0.0; N]; LATERAL_ORDER],
+            ln1p_w2_series: [[0.0; N]; LATERAL_ORDER],
         };
         for i in 0..N {
             bank.set(i, anchor);
@@ -187,7 +195,9 @@ impl<const N: usize> AnchorBank<N> {
                 ln1p_w2: self.ln1p_w2[i],
                 ln_gap: self.ln_gap[i],
             },
-            inv_one_plus_w2: self.inv_one_plus_w2[i],
+            inv_lateral_radius: self.inv_lateral_radius[i],
+            atan_series: std::array::from_fn(|k| self.atan_series[k][i]),
+            ln1p_w2_series: std::array::from_fn(|k| self.ln1p_w2_series[k][i]),
         }
     }
 
@@ -201,7 +211,11 @@ impl<const N: usize> AnchorBank<N> {
         self.atan_w[i] = t.atan_w;
         self.ln1p_w2[i] = t.ln1p_w2;
         self.ln_gap[i] = t.ln_gap;
-        self.inv_one_plus_w2[i] = anchor.inv_one_plus_w2;
+        self.inv_lateral_radius[i] = anchor.inv_lateral_radius;
+        for k in 0..LATERAL_ORDER {
+            self.atan_series[k][i] = anchor.atan_series[k];
+            self.ln1p_w2_series[k][i] = anchor.ln1p_w2_series[k];
+        }
     }
 }
 
@@ -215,6 +229,7 @@ pub struct PointBank<const N: usize> {
     pub epsilon: [f64; N],
     pub bracket_over_gap: [f64; N],
     pub inductance_h: [f64; N],
+    pub inv_inductance_per_h: [f64; N],
     /// How far each point lies from its anchor: the largest of the series'
     /// small arguments (beyond [`ANCHOR_REACH`] the point was evaluated exactly).
     pub anchor_distance: [f64; N],
@@ -230,6 +245,7 @@ impl<const N: usize> PointBank<N> {
             epsilon: self.epsilon[i],
             bracket_over_gap: self.bracket_over_gap[i],
             inductance_h: self.inductance_h[i],
+            inv_inductance_per_h: self.inv_inductance_per_h[i],
         }
     }
 
@@ -241,6 +257,7 @@ impl<const N: usize> PointBank<N> {
         self.epsilon[i] = point.epsilon;
         self.bracket_over_gap[i] = point.bracket_over_gap;
         self.inductance_h[i] = point.inductance_h;
+        self.inv_inductance_per_h[i] = point.inv_inductance_per_h;
     }
 }
 
@@ -260,6 +277,10 @@ pub struct MagnetPoint {
     pub bracket_over_gap: f64,
     /// L(z, y) (H).
     pub inductance_h: f64,
+    /// 1 / L(z, y) (1/H), by a division of its own, not of L: the current's
+    /// rate waits on one division, and L, which only the truth reads, is
+    /// not worked out where it is not read.
+    pub inv_inductance_per_h: f64,
 }
 
 impl MagnetModel {
@@ -301,17 +322,37 @@ impl MagnetModel {
     /// An expansion point at (z, y) for [`Self::at_near`] and [`Self::terms_near`].
     pub fn anchor(&self, gap_m: f64, lateral_m: f64) -> MagnetAnchor {
         let terms = self.terms(gap_m, lateral_m);
+        let w0 = terms.w;
+        let q0 = w0.mul_add(w0, 1.0);
+        // 1 / (1 + w^2) = sum c_j (w - w0)^j, from
+        // (q0 + 2 w0 (w - w0) + (w - w0)^2) sum c_j (w - w0)^j = 1.
+        let mut c = [0.0; LATERAL_ORDER];
+        c[0] = 1.0 / q0;
+        for j in 1..LATERAL_ORDER {
+            let before = if j >= 2 { c[j - 2] } else { 0.0 };
+            c[j] = -(2.0 * w0).mul_add(c[j - 1], before) / q0;
+        }
+        // d atan w / dw = 1 / (1 + w^2) and d ln(1 + w^2) / dw = 2 w / (1 + w^2),
+        // integrated term by term.
+        let mut atan_series = [0.0; LATERAL_ORDER];
+        let mut ln1p_w2_series = [0.0; LATERAL_ORDER];
+        for k in 1..=LATERAL_ORDER {
+            let before = if k >= 2 { c[k - 2] } else { 0.0 };
+            atan_series[k - 1] = c[k - 1] / k as f64;
+            ln1p_w2_series[k - 1] = 2.0 * w0.mul_add(c[k - 1], before) / k as f64;
+        }
         MagnetAnchor {
             terms,
-            inv_one_plus_w2: 1.0 / (1.0 + terms.w * terms.w),
+            inv_lateral_radius: 1.0 / q0.sqrt(),
+            atan_series,
+            ln1p_w2_series,
         }
     }
 
     /// The terms at (z, y) near `anchor`, from series in the distance to it
-    /// (no transcendental calls): `ln z = ln z0 + ln(1 + r)`, `atan w = atan w0 +
-    /// atan((w - w0) / (1 + w w0))`, `ln(1 + w^2) = ln(1 + w0^2) + ln(1 + s)`, each
-    /// small argument's series taken far enough to agree with [`Self::terms`] to
-    /// about 1e-14. The flag is false when (z, y) lies farther than
+    /// (no transcendental calls): `ln z = ln z0 + ln(1 + r)` with r = (z - z0) / z0,
+    /// and `atan w`, `ln(1 + w^2)` by their Taylor series in w - w0, each
+    /// taken far enough to agree with [`Self::terms`] to about 1e-14. The flag is false when (z, y) lies farther than
     /// [`ANCHOR_REACH`]: the terms are then not to be used.
     #[inline(always)]
     pub fn terms_near(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> (LawTerms, bool) {
@@ -320,25 +361,25 @@ impl MagnetModel {
     }
 
     /// [`Self::terms_near`]'s series, with the distance to compare with
-    /// [`ANCHOR_REACH`]: the largest of the three small arguments. Branch-free,
-    /// so a loop over magnets is vectorized.
+    /// [`ANCHOR_REACH`]: the larger of |r| and |w - w0| / sqrt(1 + w0^2) (the
+    /// series' remainders are below 1e-16 within it). Branch-free, so a loop
+    /// over magnets is vectorized; no division but 1/z, so the lateral terms
+    /// wait on it alone.
     #[inline(always)]
     fn series_near(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> (LawTerms, f64) {
         let t0 = &a.terms;
         let r = (gap_m - t0.gap_m) * t0.inv_gap;
         let inv_gap = 1.0 / gap_m;
         let w = lateral_m * inv_gap;
-        // (w - w0) / (1 + w w0) with numerator and denominator times z: one
-        // division straight from (z, y), beside 1/z rather than after it.
-        let d = (-t0.w).mul_add(gap_m, lateral_m) / lateral_m.mul_add(t0.w, gap_m);
-        let s = (w - t0.w) * (w + t0.w) * a.inv_one_plus_w2;
-        let distance = larger(larger(r.abs(), d.abs()), s.abs());
+        let dw = w - t0.w;
+        let (dw2, distance) = (dw * dw, larger(r.abs(), dw.abs() * a.inv_lateral_radius));
+        let dw4 = dw2 * dw2;
         let terms = LawTerms {
             gap_m,
             inv_gap,
             w,
-            atan_w: t0.atan_w + atan_small(d),
-            ln1p_w2: t0.ln1p_w2 + ln1p_small(s),
+            atan_w: series7(t0.atan_w, &a.atan_series, dw, dw2, dw4),
+            ln1p_w2: series7(t0.ln1p_w2, &a.ln1p_w2_series, dw, dw2, dw4),
             ln_gap: t0.ln_gap + ln1p_small(r),
         };
         (terms, distance)
@@ -355,8 +396,8 @@ impl MagnetModel {
 
     /// [`Self::at_near`] at `N` points, point i near anchor i: the series for
     /// all of them in one branch-free (vectorizable) pass, then the exact laws
-    /// for any point out of its anchor's reach (one test of the farthest
-    /// point, not a branch per point). Point by point the same numbers as
+    /// for any point out of its anchor's reach (one test of all the points,
+    /// not a branch per point). Point by point the same numbers as
     /// [`Self::at_near`].
     #[inline(always)]
     pub fn points_near<const N: usize>(
@@ -372,6 +413,7 @@ impl MagnetModel {
             epsilon: [0.0; N],
             bracket_over_gap: [0.0; N],
             inductance_h: [0.0; N],
+            inv_inductance_per_h: [0.0; N],
             anchor_distance: [0.0; N],
         };
         let mut distance = [0.0; N];
@@ -380,7 +422,7 @@ impl MagnetModel {
             bank.set(i, &terms, &self.point(&terms));
             distance[i] = d;
         }
-        if farthest(&distance) > ANCHOR_REACH {
+        if any_lane(&distance, |d| d > ANCHOR_REACH) {
             for i in 0..N {
                 if distance[i] > ANCHOR_REACH {
                     let terms = self.terms(gap_m[i], lateral_m[i]);
@@ -410,9 +452,9 @@ impl MagnetModel {
             // epsilon of Eq. 2.21: 2z/(pi W) atan w.
             epsilon: fringe * t.atan_w,
             bracket_over_gap: bracket * t.inv_gap,
-            // Eq. 2.9 times Eq. 2.31's lateral factor L231(z, y) / L231(z, 0)
-            // (the division by the centred bracket first: it waits on z only).
+            // Eq. 2.9 times Eq. 2.31's lateral factor L231(z, y) / L231(z, 0).
             inductance_h: eq2_9 / bracket_centred * bracket,
+            inv_inductance_per_h: bracket_centred / (eq2_9 * bracket),
         }
     }
 
@@ -503,7 +545,7 @@ impl MagnetModel {
             r8[i] = self.saturation_ratio8(flux_density_t[i]);
             factor[i] = saturation_series(r8[i]);
         }
-        if farthest(&r8) >= SATURATION_SERIES_BELOW {
+        if any_lane(&r8, |r| r >= SATURATION_SERIES_BELOW) {
             for i in 0..N {
                 if r8[i] >= SATURATION_SERIES_BELOW {
                     factor[i] = saturation_exact(r8[i]);

@@ -297,3 +297,40 @@ fn evaluation_near_an_anchor_agrees_with_the_exact_laws() {
         }
     }
 }
+
+#[test]
+fn series_terms_agree_with_the_exact_ones_out_to_the_edge_of_their_reach() {
+    let p = maglev_calibration::BogieParams::odu_bogie().unwrap();
+    let m = maglev_calibration::MagnetModel::new(&p.magnet);
+    let reach = maglev_calibration::magnetics::ANCHOR_REACH;
+    let mut compared = 0;
+    for z0 in [0.002, 0.005, 0.010, 0.019] {
+        for y0 in [-0.03, -0.01, -0.002, 0.0, 0.001, 0.0075, 0.02, 0.04] {
+            let anchor = m.anchor(z0, y0);
+            let w0: f64 = y0 / z0;
+            // The lateral series converge within sqrt(1 + w0^2) of w0.
+            let radius = (1.0 + w0 * w0).sqrt();
+            for along in [-0.999, -0.5, -0.01, 0.3, 0.999] {
+                for relative_dz in [-0.999 * reach, 0.0, 0.999 * reach] {
+                    let z = z0 * (1.0 + relative_dz);
+                    let y = (w0 + along * reach * radius) * z;
+                    let (near, in_reach) = m.terms_near(&anchor, z, y);
+                    assert!(in_reach, "({z}, {y}) from the anchor at ({z0}, {y0})");
+                    let exact = m.terms(z, y);
+                    for (name, a, b) in [
+                        ("atan w", near.atan_w, exact.atan_w),
+                        ("ln(1 + w^2)", near.ln1p_w2, exact.ln1p_w2),
+                        ("ln z", near.ln_gap, exact.ln_gap),
+                    ] {
+                        assert!(
+                            (a - b).abs() <= 1e-14 * b.abs().max(1.0),
+                            "{name} at ({z}, {y}) from ({z0}, {y0}): {a} vs {b}"
+                        );
+                    }
+                    compared += 1;
+                }
+            }
+        }
+    }
+    assert_eq!(compared, 4 * 8 * 5 * 3);
+}

@@ -9,7 +9,7 @@
 
 use std::cell::OnceCell;
 
-use maglev_calibration::magnetics::{farthest, larger, smaller, AnchorBank, ANCHOR_REFRESH};
+use maglev_calibration::magnetics::{any_lane, larger, smaller, AnchorBank, ANCHOR_REFRESH};
 
 use crate::disturbance::Disturbances;
 use crate::isa::{vectorized, HotPath, Tier};
@@ -259,8 +259,7 @@ struct Forces {
     down_force_n: [f64; LANES],
     flux_density_t: [f64; LANES],
     inductance_h: [f64; LANES],
-    /// 1 / L: the coils multiply (it waits on the stations only, so the
-    /// division runs beside the force laws, not after them).
+    /// 1 / L: the coils multiply.
     inv_inductance_per_h: [f64; LANES],
     /// How far each magnet's state lies from its anchor (see `refresh_anchors`).
     anchor_distance: [f64; LANES],
@@ -498,7 +497,7 @@ impl Plant {
     #[inline(always)]
     fn refresh_anchors(&mut self) {
         let f = &self.now.forces;
-        if farthest(&f.anchor_distance) > ANCHOR_REFRESH {
+        if any_lane(&f.anchor_distance, |d| d > ANCHOR_REFRESH) {
             for i in 0..LANES {
                 if f.anchor_distance[i] > ANCHOR_REFRESH {
                     let law_gap_m = larger(f.gap_m[i], self.ev.model.force_floor_gap_m);
@@ -636,10 +635,8 @@ impl Evaluator {
         // struct is built once at the end (no default to overwrite).
         let mut current_a = [0.0; LANES];
         current_a[..MAGNETS].copy_from_slice(&x[CURRENT..]);
-        let mut inv_inductance_per_h = [0.0; LANES];
         let mut unsaturated_b = [0.0; LANES];
         for i in 0..LANES {
-            inv_inductance_per_h[i] = 1.0 / points.inductance_h[i];
             unsaturated_b[i] = mm.flux_density_at(&points.get(i), current_a[i]);
         }
         let saturation = mm.saturation_factors(&unsaturated_b);
@@ -699,7 +696,7 @@ impl Evaluator {
             flux_density_t,
             inductance_h: points.inductance_h,
             anchor_distance: points.anchor_distance,
-            inv_inductance_per_h,
+            inv_inductance_per_h: points.inv_inductance_per_h,
         }
     }
 
@@ -766,8 +763,8 @@ impl Evaluator {
         for i in 0..MAGNETS {
             let (before, after) = (x0[CURRENT + i], x[CURRENT + i]);
             // Masks and one select: the loop stays vectorized.
-            let crossed = before == 0.0 || after.is_sign_negative() != before.is_sign_negative();
-            let stopped = d.freewheels[i] == 1.0 && crossed;
+            let crossed = (before == 0.0) | (after.is_sign_negative() != before.is_sign_negative());
+            let stopped = (d.freewheels[i] == 1.0) & crossed;
             x[CURRENT + i] = if stopped { 0.0 } else { after };
         }
         self.hold(t, x);
@@ -920,12 +917,18 @@ impl HotPath for Stage<'_> {
                 *out = axpy(x0, h, &k);
             }
             StageEnd::Last(now, sensed) => {
+                // Summed into a local, which nothing else can reach: written
+                // through `out` the loop would stay scalar, since the stage's
+                // references come in one struct and the compiler cannot prove
+                // them apart.
+                let mut end = [0.0; NX];
                 for j in 0..NX {
-                    out[j] = (h / 6.0).mul_add((self.k1[j] + k[j]) + 2.0 * middle[j], x0[j]);
+                    end[j] = (h / 6.0).mul_add((self.k1[j] + k[j]) + 2.0 * middle[j], x0[j]);
                 }
-                self.ev.end_of_step(self.t, x0, out);
-                let at_end = self.ev.evaluate(self.t, out);
-                *sensed = self.ev.sensed(out, &at_end);
+                self.ev.end_of_step(self.t, x0, &mut end);
+                let at_end = self.ev.evaluate(self.t, &end);
+                *sensed = self.ev.sensed(&end, &at_end);
+                *out = end;
                 *now = at_end;
             }
         }
