@@ -286,6 +286,7 @@ fn evaluation_near_an_anchor_agrees_with_the_exact_laws() {
                 (near.rho, exact.rho),
                 (near.epsilon, exact.epsilon),
                 (near.inductance_h, exact.inductance_h),
+                (near.inv_inductance_per_h, 1.0 / exact.inductance_h),
                 (near.bracket_over_gap, exact.bracket_over_gap),
                 (near.inv_gap2, exact.inv_gap2),
             ] {
