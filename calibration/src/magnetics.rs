@@ -230,8 +230,9 @@ pub struct PointBank<const N: usize> {
     pub bracket_over_gap: [f64; N],
     pub inductance_h: [f64; N],
     pub inv_inductance_per_h: [f64; N],
-    /// How far each point lies from its anchor: the largest of the series'
-    /// small arguments (beyond [`ANCHOR_REACH`] the point was evaluated exactly).
+    /// How far each point lies from its anchor: the larger of the relative
+    /// gap change and |w - w0| / sqrt(1 + w0^2) (beyond [`ANCHOR_REACH`] the
+    /// point was evaluated exactly).
     pub anchor_distance: [f64; N],
 }
 
@@ -277,9 +278,9 @@ pub struct MagnetPoint {
     pub bracket_over_gap: f64,
     /// L(z, y) (H).
     pub inductance_h: f64,
-    /// 1 / L(z, y) (1/H), by a division of its own, not of L: the current's
-    /// rate waits on one division, and L, which only the truth reads, is
-    /// not worked out where it is not read.
+    /// 1 / L(z, y) (1/H), by a division of its own, not of L: a coil's
+    /// current rate waits on one division, not two, and where L itself is
+    /// not read its division is not done.
     pub inv_inductance_per_h: f64,
 }
 
@@ -350,9 +351,10 @@ impl MagnetModel {
     }
 
     /// The terms at (z, y) near `anchor`, from series in the distance to it
-    /// (no transcendental calls): `ln z = ln z0 + ln(1 + r)` with r = (z - z0) / z0,
-    /// and `atan w`, `ln(1 + w^2)` by their Taylor series in w - w0, each
-    /// taken far enough to agree with [`Self::terms`] to about 1e-14. The flag is false when (z, y) lies farther than
+    /// (no transcendental calls): `ln z = ln z0 + ln(1 + r)` with
+    /// r = (z - z0) / z0, and `atan w`, `ln(1 + w^2)` by their Taylor series
+    /// in w - w0, each taken far enough to agree with [`Self::terms`] to about
+    /// 1e-14. The flag is false when (z, y) lies farther than
     /// [`ANCHOR_REACH`]: the terms are then not to be used.
     #[inline(always)]
     pub fn terms_near(&self, a: &MagnetAnchor, gap_m: f64, lateral_m: f64) -> (LawTerms, bool) {
