@@ -15,14 +15,28 @@ use crate::disturbance::Disturbances;
 use crate::isa::{vectorized, HotPath, Tier};
 use crate::model::{BogieModel, Coords, MAGNETS, MAX_MODES};
 
-/// Number of generalized coordinates (5 rigid + the flexible slots).
-const NQ: usize = 5 + MAX_MODES;
 // `stations_at` and `mechanics` write out their sums over the four modes
 // and the six magnets as trees.
 const _: () = assert!(MAX_MODES == 4 && MAGNETS == 6);
-/// Length of the state vector: coordinates, rates, coil currents.
-const NX: usize = 2 * NQ + MAGNETS;
-const CURRENT: usize = 2 * NQ;
+// The state vector: four groups of eight lanes, each where an AVX-512
+// register (or an AVX2 pair) starts, so that a stage's derivative and its
+// sums are whole vectors, not pieces shuffled across group boundaries.
+/// The vertical coordinates: heave, roll, pitch, the modes from [`MODE`],
+/// and a spare lane (always 0); the order of [`GENERALIZED_DOWN`].
+const VERTICAL: usize = 0;
+/// Their rates, in the same order.
+const VERTICAL_RATE: usize = 8;
+/// The coil currents, padded to the magnets' [`LANES`] (the extra lanes stay 0).
+const CURRENT: usize = 16;
+/// The lateral group: lateral place and yaw, their rates, four spare lanes.
+const LATERAL: usize = 24;
+const YAW: usize = 25;
+const LATERAL_RATE: usize = 26;
+const YAW_RATE: usize = 27;
+/// Where the modes start in a vertical group.
+const MODE: usize = 3;
+/// Length of the state vector.
+const NX: usize = 32;
 
 type StateVec = [f64; NX];
 
@@ -181,36 +195,61 @@ const LANES: usize = 8;
 /// The model's data laid out for the hot path: the magnets' places padded to
 /// [`LANES`], the weights of each magnet's downward force in the generalized
 /// forces (model.rs: 1 on heave, y on roll, -x on pitch, the mode shape on
-/// each mode), and the reciprocal inertias (multiplications, not divisions).
+/// each mode), and the coefficients of the accelerations (reciprocal
+/// inertias: multiplications, not divisions).
 #[derive(Debug, Clone, Copy)]
 struct Layout {
-    /// 1 / inertia about x, y, z (1 / (kg m^2)).
-    inv_inertia: [f64; 3],
+    /// 1 / the inertia about z (1 / (kg m^2)).
+    inv_yaw_inertia: f64,
     x_m: [f64; LANES],
     y_m: [f64; LANES],
     stagger_m: [f64; LANES],
     mode_shape: [[f64; LANES]; MAX_MODES],
     /// Row i: magnet i's weights on [heave, roll, pitch, mode 1..4, (unused)].
     down_weights: [[f64; GENERALIZED_DOWN]; MAGNETS],
+    rates: VerticalRates,
 }
 
-/// Heave, roll, pitch and the mode slots, padded to a whole AVX2 register pair.
+/// The coefficients of each lane of the vertical group's acceleration,
+/// `q'' = stiffness q + damping q' + force_scale Q` for the lane's
+/// generalized force Q. The rigid lanes only scale Q, by 1 / inertia (the
+/// heave lane's 1 / mass comes with each evaluation: a payload changes it).
+/// The modes' lanes are Eq. 4.14, `q'' = -w^2 q - 2 zeta w q' + Psi^T F`.
+#[derive(Debug, Clone, Copy)]
+struct VerticalRates {
+    force_scale: [f64; GENERALIZED_DOWN],
+    stiffness: [f64; GENERALIZED_DOWN],
+    damping: [f64; GENERALIZED_DOWN],
+}
+
+/// Heave, roll, pitch and the mode slots, padded to eight lanes: the
+/// vertical group of the state.
 const GENERALIZED_DOWN: usize = 8;
 
 impl Layout {
     fn new(m: &BogieModel) -> Self {
         let mut l = Self {
-            inv_inertia: [
-                1.0 / m.inertia_roll_kg_m2,
-                1.0 / m.inertia_pitch_kg_m2,
-                1.0 / m.inertia_yaw_kg_m2,
-            ],
+            inv_yaw_inertia: 1.0 / m.inertia_yaw_kg_m2,
             x_m: [0.0; LANES],
             y_m: [0.0; LANES],
             stagger_m: [0.0; LANES],
             mode_shape: [[0.0; LANES]; MAX_MODES],
             down_weights: [[0.0; GENERALIZED_DOWN]; MAGNETS],
+            rates: VerticalRates {
+                force_scale: [0.0; GENERALIZED_DOWN],
+                stiffness: [0.0; GENERALIZED_DOWN],
+                damping: [0.0; GENERALIZED_DOWN],
+            },
         };
+        let r = &mut l.rates;
+        r.force_scale[1] = 1.0 / m.inertia_roll_kg_m2;
+        r.force_scale[2] = 1.0 / m.inertia_pitch_kg_m2;
+        for k in 0..MAX_MODES {
+            let w = m.mode_omega_rad_s[k];
+            r.force_scale[MODE + k] = 1.0;
+            r.stiffness[MODE + k] = -w * w;
+            r.damping[MODE + k] = -2.0 * m.mode_damping_ratio * w;
+        }
         for i in 0..MAGNETS {
             l.x_m[i] = m.magnet_x_m[i];
             l.y_m[i] = m.magnet_y_m[i];
@@ -224,16 +263,16 @@ impl Layout {
         l
     }
 
-    /// Station i's downward displacement less `rail` for the coordinates at
-    /// `x[at..]` (positions, rates or accelerations): row i of the output
+    /// Station i's downward displacement less `rail` for the vertical group
+    /// at `x[at..]` (positions, rates or accelerations): row i of the output
     /// matrix of Eq. 4.10 / 4.18. Rigid part and modal part apart, each a
     /// shallow tree of fused multiply-adds, then summed: a short dependency
     /// chain per stage.
     #[inline(always)]
     fn vertical(&self, x: &StateVec, at: usize, i: usize, rail: f64) -> f64 {
         let (q, ms) = (|k: usize| x[at + k], &self.mode_shape);
-        let modal =
-            ms[0][i].mul_add(q(5), ms[1][i] * q(6)) + ms[2][i].mul_add(q(7), ms[3][i] * q(8));
+        let modal = ms[0][i].mul_add(q(MODE), ms[1][i] * q(MODE + 1))
+            + ms[2][i].mul_add(q(MODE + 2), ms[3][i] * q(MODE + 3));
         q(1).mul_add(self.y_m[i], (-q(2)).mul_add(self.x_m[i], q(0) - rail)) + modal
     }
 }
@@ -278,12 +317,13 @@ impl Plant {
                 current_a,
             } => {
                 x[0] = gap_m;
-                x[3] = lateral_m;
-                x[CURRENT..].copy_from_slice(&current_a);
+                x[LATERAL] = lateral_m;
+                x[CURRENT..CURRENT + MAGNETS].copy_from_slice(&current_a);
             }
         }
         let levitated = matches!(config.initial, InitialState::Levitated { .. });
         let first_anchor = model.magnet.anchor(x[0].max(model.force_floor_gap_m), 0.0);
+        let step_s = config.period_s / config.substeps as f64;
         let mut plant = Self {
             ev: Evaluator {
                 layout: Layout::new(&model),
@@ -291,6 +331,7 @@ impl Plant {
                 config,
                 drive: CoilDrive::default(),
                 anchors: AnchorBank::filled(&first_anchor),
+                step_s,
             },
             x,
             t: 0.0,
@@ -324,7 +365,7 @@ impl Plant {
             ev.mechanics(self.t, &self.x, &forces, &mut dx);
             for k in 0..self.ev.model.modes {
                 let w2 = self.ev.model.mode_omega_rad_s[k].powi(2);
-                self.x[5 + k] += dx[NQ + 5 + k] / w2;
+                self.x[MODE + k] += dx[VERTICAL_RATE + MODE + k] / w2;
             }
         }
     }
@@ -398,9 +439,8 @@ impl Plant {
 
     #[inline(always)]
     fn advance_with<T: Tier>(&mut self) {
-        let h = self.ev.config.period_s / self.ev.config.substeps as f64;
         for _ in 0..self.ev.config.substeps {
-            self.rk4_step::<T>(h);
+            self.rk4_step::<T>(self.ev.step_s);
         }
         self.stepped();
     }
@@ -414,7 +454,7 @@ impl Plant {
         // last step's last stage, or refresh_forces, left them in `now`);
         // only the coils see the new inputs.
         let mut k1 = self.now.dx;
-        k1[CURRENT..].copy_from_slice(&self.ev.coils(&self.now.forces).1[..MAGNETS]);
+        k1[CURRENT..CURRENT + LANES].copy_from_slice(&self.ev.coils(&self.now.forces).1);
         let x1 = axpy(&x0, 0.5 * h, &k1);
         let (mut x2, mut x3, mut middle) = ([0.0; NX], [0.0; NX], [0.0; NX]);
         let mut stage = |t, x: &StateVec, out: &mut StateVec, end| {
@@ -470,11 +510,9 @@ impl Plant {
         let mut d = CoilDrive::default();
         for i in 0..MAGNETS {
             let current = self.x[CURRENT + i];
-            let sign = if current == 0.0 {
-                0.0
-            } else {
-                current.signum()
-            };
+            // 1, -1 or 0 (for either zero), by two single selects.
+            let sign =
+                (if current > 0.0 { 1.0 } else { 0.0 }) - (if current < 0.0 { 1.0 } else { 0.0 });
             d.command_a[i] = self.inputs.current_command_a[i];
             if self.inputs.amplifier_enabled[i] {
                 d.gain_v_per_a[i] = m.amplifier_gain_v_per_a;
@@ -512,16 +550,22 @@ impl Plant {
         }
     }
 
-    fn coords(x: &StateVec, offset: usize) -> Coords {
+    /// The coordinates (`rates` false) or their rates out of `x`.
+    fn coords(x: &StateVec, rates: bool) -> Coords {
+        let (v, l) = if rates {
+            (VERTICAL_RATE, LATERAL_RATE)
+        } else {
+            (VERTICAL, LATERAL)
+        };
         let mut c = Coords {
-            heave: x[offset],
-            roll: x[offset + 1],
-            pitch: x[offset + 2],
-            lateral: x[offset + 3],
-            yaw: x[offset + 4],
+            heave: x[v],
+            roll: x[v + 1],
+            pitch: x[v + 2],
+            lateral: x[l],
+            yaw: x[l + 1],
             modal: [0.0; MAX_MODES],
         };
-        c.modal.copy_from_slice(&x[offset + 5..offset + NQ]);
+        c.modal.copy_from_slice(&x[v + MODE..v + MODE + MAX_MODES]);
         c
     }
 
@@ -554,9 +598,9 @@ impl Plant {
         );
         Truth {
             time_s: t,
-            position: Self::coords(&self.x, 0),
-            velocity: Self::coords(&self.x, NQ),
-            acceleration: Self::coords(dx, NQ),
+            position: Self::coords(&self.x, false),
+            velocity: Self::coords(&self.x, true),
+            acceleration: Self::coords(dx, true),
             rail_m: d.rail_m(t).0,
             wind_force_n: d.wind_force_n(t),
             magnets: std::array::from_fn(|i| MagnetTruth {
@@ -592,6 +636,9 @@ struct Evaluator {
     anchors: AnchorBank<LANES>,
     /// What each amplifier does over the present step (see [`CoilDrive`]).
     drive: CoilDrive,
+    /// One RK4 step: the control period over the substeps (divided once,
+    /// not at the head of every step's chain).
+    step_s: f64,
 }
 
 impl Evaluator {
@@ -605,10 +652,10 @@ impl Evaluator {
         let mut s = Stations::default();
         for i in 0..LANES {
             let xi = l.x_m[i];
-            s.gap_m[i] = l.vertical(x, 0, i, rail_m);
-            s.gap_rate_m_s[i] = l.vertical(x, NQ, i, rail_rate);
-            s.lateral_offset_m[i] = x[4].mul_add(xi, x[3] + l.stagger_m[i]);
-            s.lateral_rate_m_s[i] = x[NQ + 4].mul_add(xi, x[NQ + 3]);
+            s.gap_m[i] = l.vertical(x, VERTICAL, i, rail_m);
+            s.gap_rate_m_s[i] = l.vertical(x, VERTICAL_RATE, i, rail_rate);
+            s.lateral_offset_m[i] = x[YAW].mul_add(xi, x[LATERAL] + l.stagger_m[i]);
+            s.lateral_rate_m_s[i] = x[YAW_RATE].mul_add(xi, x[LATERAL_RATE]);
         }
         s
     }
@@ -634,7 +681,7 @@ impl Evaluator {
         // Every array is filled lane by lane in straight loops, and the
         // struct is built once at the end (no default to overwrite).
         let mut current_a = [0.0; LANES];
-        current_a[..MAGNETS].copy_from_slice(&x[CURRENT..]);
+        current_a.copy_from_slice(&x[CURRENT..CURRENT + LANES]);
         let mut unsaturated_b = [0.0; LANES];
         for i in 0..LANES {
             unsaturated_b[i] = mm.flux_density_at(&points.get(i), current_a[i]);
@@ -738,15 +785,16 @@ impl Evaluator {
         let six = |lanes: &[f64; LANES]| -> [f64; MAGNETS] { std::array::from_fn(|i| lanes[i]) };
         // Each station's vertical acceleration: the output matrix of
         // `stations_at` on the accelerations.
-        let accel_m_s2 = std::array::from_fn(|i| self.layout.vertical(&e.dx, NQ, i, 0.0));
+        let accel_m_s2 =
+            std::array::from_fn(|i| self.layout.vertical(&e.dx, VERTICAL_RATE, i, 0.0));
         SensedState {
             gap_m: six(&f.gap_m),
             gap_rate_m_s: six(&f.gap_rate_m_s),
             flux_density_t: six(&f.flux_density_t),
             accel_m_s2,
             current_a: six(&f.current_a),
-            lateral_m: x[3],
-            yaw_rad: x[4],
+            lateral_m: x[LATERAL],
+            yaw_rad: x[YAW],
         }
     }
 
@@ -775,10 +823,10 @@ impl Evaluator {
     #[inline(always)]
     fn hold(&self, t: f64, x: &mut StateVec) {
         if let Some(offset) = self.config.disturbances.lateral_hold_m(t) {
-            x[3] = offset;
-            x[4] = 0.0;
-            x[NQ + 3] = 0.0;
-            x[NQ + 4] = 0.0;
+            x[LATERAL] = offset;
+            x[YAW] = 0.0;
+            x[LATERAL_RATE] = 0.0;
+            x[YAW_RATE] = 0.0;
         }
     }
 
@@ -792,7 +840,7 @@ impl Evaluator {
         let forces = self.forces(t, x);
         let mut dx = [0.0; NX];
         self.mechanics(t, x, &forces, &mut dx);
-        dx[CURRENT..].copy_from_slice(&self.coils(&forces).1[..MAGNETS]);
+        dx[CURRENT..CURRENT + LANES].copy_from_slice(&self.coils(&forces).1);
         Evaluation { forces, dx }
     }
 
@@ -807,15 +855,18 @@ impl Evaluator {
         // Generalized forces of the downward forces (heave, roll, pitch, modes),
         // magnet by magnet, all of them at once.
         // Summed as a tree over the magnets (pairs, then the pairs' sums):
-        // half the dependency chain of a running sum.
+        // half the dependency chain of a running sum. Gravity comes in as a
+        // vector too (0 but on heave): a special lane would split the loop.
         let (wt, fd) = (&self.layout.down_weights, &f.down_force_n);
+        let mut gravity = [0.0; GENERALIZED_DOWN];
+        gravity[0] = mass * m.gravity_m_s2;
         let mut down = [0.0; GENERALIZED_DOWN];
         for j in 0..GENERALIZED_DOWN {
-            down[j] = (wt[0][j].mul_add(fd[0], wt[1][j] * fd[1])
+            down[j] = ((wt[0][j].mul_add(fd[0], wt[1][j] * fd[1])
                 + wt[2][j].mul_add(fd[2], wt[3][j] * fd[3]))
-                + wt[4][j].mul_add(fd[4], wt[5][j] * fd[5]);
+                + wt[4][j].mul_add(fd[4], wt[5][j] * fd[5]))
+                + gravity[j];
         }
-        down[0] += mass * m.gravity_m_s2;
         // The lateral forces at each station: the magnet's and its skid's.
         let mut fl = [0.0; MAGNETS];
         for (i, total) in fl.iter_mut().enumerate() {
@@ -825,27 +876,27 @@ impl Evaluator {
         let lateral_f = ((fl[0] + fl[1]) + (fl[2] + fl[3])) + ((fl[4] + fl[5]) + d.wind_force_n(t));
         let yaw_t = (x_m[0].mul_add(fl[0], x_m[1] * fl[1]) + x_m[2].mul_add(fl[2], x_m[3] * fl[3]))
             + x_m[4].mul_add(fl[4], x_m[5] * fl[5]);
-        dx[..NQ].copy_from_slice(&x[NQ..2 * NQ]);
-        let (inv_mass, inv_inertia) = (1.0 / mass, &self.layout.inv_inertia);
-        dx[NQ] = down[0] * inv_mass;
-        dx[NQ + 1] = down[1] * inv_inertia[0];
-        dx[NQ + 2] = down[2] * inv_inertia[1];
-        if d.lateral_hold_m(t).is_none() {
-            dx[NQ + 3] = lateral_f * inv_mass;
-            dx[NQ + 4] = yaw_t * inv_inertia[2];
-        } else {
-            dx[3] = 0.0;
-            dx[4] = 0.0;
-            dx[NQ + 3] = 0.0;
-            dx[NQ + 4] = 0.0;
+        let (inv_mass, r) = (1.0 / mass, &self.layout.rates);
+        // The vertical group: rates, then accelerations lane by lane (Eq.
+        // 4.12-4.14; each lane's coefficients in `Layout::rates`).
+        let mut scale = r.force_scale;
+        scale[0] = inv_mass;
+        for j in 0..GENERALIZED_DOWN {
+            let (q, v) = (x[VERTICAL + j], x[VERTICAL_RATE + j]);
+            dx[VERTICAL + j] = v;
+            dx[VERTICAL_RATE + j] =
+                r.stiffness[j].mul_add(q, r.damping[j].mul_add(v, down[j] * scale[j]));
         }
-        let zeta = m.mode_damping_ratio;
-        for k in 0..MAX_MODES {
-            let w = m.mode_omega_rad_s[k];
-            let modal_f = down[3 + k];
-            // Eq. 4.14 with modal damping: q'' + 2 zeta w q' + w^2 q = Psi^T F.
-            dx[NQ + 5 + k] =
-                (-w * w).mul_add(x[5 + k], (-2.0 * zeta * w).mul_add(x[NQ + 5 + k], modal_f));
+        if d.lateral_hold_m(t).is_none() {
+            dx[LATERAL] = x[LATERAL_RATE];
+            dx[YAW] = x[YAW_RATE];
+            dx[LATERAL_RATE] = lateral_f * inv_mass;
+            dx[YAW_RATE] = yaw_t * self.layout.inv_yaw_inertia;
+        } else {
+            dx[LATERAL] = 0.0;
+            dx[YAW] = 0.0;
+            dx[LATERAL_RATE] = 0.0;
+            dx[YAW_RATE] = 0.0;
         }
     }
 }
@@ -911,9 +962,12 @@ impl HotPath for Stage<'_> {
                 *out = axpy(x0, 0.5 * h, &k);
             }
             StageEnd::Third => {
+                // Summed into a local too (see Last).
+                let mut sum = [0.0; NX];
                 for j in 0..NX {
-                    middle[j] += k[j];
+                    sum[j] = middle[j] + k[j];
                 }
+                *middle = sum;
                 *out = axpy(x0, h, &k);
             }
             StageEnd::Last(now, sensed) => {
