@@ -122,6 +122,21 @@ fn saturation_exact(r8: f64) -> f64 {
     1.0 / (1.0 + r8).sqrt().sqrt().sqrt()
 }
 
+/// `factor` with the exact form wherever `r8` lies beyond the series'
+/// range. Out of line and rarely called, like
+/// `MagnetModel::exact_out_of_reach` (square roots and a division round
+/// the same in any instruction set).
+#[cold]
+#[inline(never)]
+fn exact_beyond_the_series<const N: usize>(mut factor: [f64; N], r8: &[f64; N]) -> [f64; N] {
+    for i in 0..N {
+        if r8[i] >= SATURATION_SERIES_BELOW {
+            factor[i] = saturation_exact(r8[i]);
+        }
+    }
+    factor
+}
+
 /// The transcendental terms of the laws at one (gap, offset).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LawTerms {
@@ -408,31 +423,58 @@ impl MagnetModel {
         gap_m: &[f64; N],
         lateral_m: &[f64; N],
     ) -> PointBank<N> {
-        let mut bank = PointBank {
-            inv_gap: [0.0; N],
-            inv_gap2: [0.0; N],
-            rho: [0.0; N],
-            epsilon: [0.0; N],
-            bracket_over_gap: [0.0; N],
-            inductance_h: [0.0; N],
-            inv_inductance_per_h: [0.0; N],
-            anchor_distance: [0.0; N],
-        };
-        let mut distance = [0.0; N];
+        // Each factor filled lane by lane in a straight loop into a local,
+        // and the bank built once from them (no zeros stored to overwrite).
+        let (mut inv_gap, mut inv_gap2, mut rho, mut epsilon) =
+            ([0.0; N], [0.0; N], [0.0; N], [0.0; N]);
+        let (mut bracket_over_gap, mut inductance_h, mut inv_inductance_per_h, mut distance) =
+            ([0.0; N], [0.0; N], [0.0; N], [0.0; N]);
         for i in 0..N {
             let (terms, d) = self.series_near(&anchors.get(i), gap_m[i], lateral_m[i]);
-            bank.set(i, &terms, &self.point(&terms));
+            let point = self.point(&terms);
+            inv_gap[i] = terms.inv_gap;
+            inv_gap2[i] = point.inv_gap2;
+            rho[i] = point.rho;
+            epsilon[i] = point.epsilon;
+            bracket_over_gap[i] = point.bracket_over_gap;
+            inductance_h[i] = point.inductance_h;
+            inv_inductance_per_h[i] = point.inv_inductance_per_h;
             distance[i] = d;
         }
+        let mut bank = PointBank {
+            inv_gap,
+            inv_gap2,
+            rho,
+            epsilon,
+            bracket_over_gap,
+            inductance_h,
+            inv_inductance_per_h,
+            anchor_distance: distance,
+        };
         if any_lane(&distance, |d| d > ANCHOR_REACH) {
-            for i in 0..N {
-                if distance[i] > ANCHOR_REACH {
-                    let terms = self.terms(gap_m[i], lateral_m[i]);
-                    bank.set(i, &terms, &self.point(&terms));
-                }
+            bank = self.exact_out_of_reach(bank, gap_m, lateral_m);
+        }
+        bank
+    }
+
+    /// `bank` with the points out of their anchors' reach evaluated
+    /// exactly. Out of line and rarely called: so that the common path
+    /// keeps its bank in registers (the same bits in any instruction set:
+    /// the exact laws round as the series do, once per operation).
+    #[cold]
+    #[inline(never)]
+    fn exact_out_of_reach<const N: usize>(
+        &self,
+        mut bank: PointBank<N>,
+        gap_m: &[f64; N],
+        lateral_m: &[f64; N],
+    ) -> PointBank<N> {
+        for i in 0..N {
+            if bank.anchor_distance[i] > ANCHOR_REACH {
+                let terms = self.terms(gap_m[i], lateral_m[i]);
+                bank.set(i, &terms, &self.point(&terms));
             }
         }
-        bank.anchor_distance = distance;
         bank
     }
 
@@ -548,11 +590,7 @@ impl MagnetModel {
             factor[i] = saturation_series(r8[i]);
         }
         if any_lane(&r8, |r| r >= SATURATION_SERIES_BELOW) {
-            for i in 0..N {
-                if r8[i] >= SATURATION_SERIES_BELOW {
-                    factor[i] = saturation_exact(r8[i]);
-                }
-            }
+            factor = exact_beyond_the_series(factor, &r8);
         }
         factor
     }
