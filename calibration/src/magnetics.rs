@@ -265,6 +265,29 @@ impl<const N: usize> PointBank<N> {
         }
     }
 
+    /// Takes `exact`'s lanes wherever a point lies out of its anchor's
+    /// reach (one select a lane and factor: the bank stays in registers).
+    #[inline(always)]
+    fn take_out_of_reach(&mut self, exact: &Self) {
+        let d = self.anchor_distance;
+        let pick = |mine: &mut [f64; N], theirs: &[f64; N]| {
+            for i in 0..N {
+                mine[i] = if d[i] > ANCHOR_REACH {
+                    theirs[i]
+                } else {
+                    mine[i]
+                };
+            }
+        };
+        pick(&mut self.inv_gap, &exact.inv_gap);
+        pick(&mut self.inv_gap2, &exact.inv_gap2);
+        pick(&mut self.rho, &exact.rho);
+        pick(&mut self.epsilon, &exact.epsilon);
+        pick(&mut self.bracket_over_gap, &exact.bracket_over_gap);
+        pick(&mut self.inductance_h, &exact.inductance_h);
+        pick(&mut self.inv_inductance_per_h, &exact.inv_inductance_per_h);
+    }
+
     #[inline(always)]
     fn set(&mut self, i: usize, terms: &LawTerms, point: &MagnetPoint) {
         self.inv_gap[i] = terms.inv_gap;
@@ -452,25 +475,36 @@ impl MagnetModel {
             anchor_distance: distance,
         };
         if any_lane(&distance, |d| d > ANCHOR_REACH) {
-            bank = self.exact_out_of_reach(bank, gap_m, lateral_m);
+            let exact = self.exact_out_of_reach(gap_m, lateral_m, distance);
+            bank.take_out_of_reach(&exact);
         }
         bank
     }
 
-    /// `bank` with the points out of their anchors' reach evaluated
-    /// exactly. Out of line and rarely called: so that the common path
-    /// keeps its bank in registers (the same bits in any instruction set:
-    /// the exact laws round as the series do, once per operation).
+    /// The exact laws at the points out of their anchors' reach (the other
+    /// lanes are left 0). Out of line and rarely called, so that the common
+    /// path keeps its bank in registers; the same bits in any instruction
+    /// set (libm's atan and ln, mul_add rounding once).
     #[cold]
     #[inline(never)]
     fn exact_out_of_reach<const N: usize>(
         &self,
-        mut bank: PointBank<N>,
         gap_m: &[f64; N],
         lateral_m: &[f64; N],
+        distance: [f64; N],
     ) -> PointBank<N> {
+        let mut bank = PointBank {
+            inv_gap: [0.0; N],
+            inv_gap2: [0.0; N],
+            rho: [0.0; N],
+            epsilon: [0.0; N],
+            bracket_over_gap: [0.0; N],
+            inductance_h: [0.0; N],
+            inv_inductance_per_h: [0.0; N],
+            anchor_distance: distance,
+        };
         for i in 0..N {
-            if bank.anchor_distance[i] > ANCHOR_REACH {
+            if distance[i] > ANCHOR_REACH {
                 let terms = self.terms(gap_m[i], lateral_m[i]);
                 bank.set(i, &terms, &self.point(&terms));
             }
