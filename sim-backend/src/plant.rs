@@ -324,6 +324,8 @@ impl Plant {
         let levitated = matches!(config.initial, InitialState::Levitated { .. });
         let first_anchor = model.magnet.anchor(x[0].max(model.force_floor_gap_m), 0.0);
         let step_s = config.period_s / config.substeps as f64;
+        let payload_kg = config.disturbances.payload_step.map_or(0.0, |p| p.mass_kg);
+        let inv_mass = [1.0 / model.mass_kg, 1.0 / (model.mass_kg + payload_kg)];
         let mut plant = Self {
             ev: Evaluator {
                 layout: Layout::new(&model),
@@ -332,6 +334,7 @@ impl Plant {
                 drive: CoilDrive::default(),
                 anchors: AnchorBank::filled(&first_anchor),
                 step_s,
+                inv_mass,
             },
             x,
             t: 0.0,
@@ -639,6 +642,9 @@ struct Evaluator {
     /// One RK4 step: the control period over the substeps (divided once,
     /// not at the head of every step's chain).
     step_s: f64,
+    /// 1 / the mass without and with the payload step's mass (divided
+    /// once, not in every evaluation).
+    inv_mass: [f64; 2],
 }
 
 impl Evaluator {
@@ -851,7 +857,8 @@ impl Evaluator {
     fn mechanics(&self, t: f64, x: &StateVec, f: &Forces, dx: &mut StateVec) {
         let m = &self.model;
         let d = &self.config.disturbances;
-        let mass = m.mass_kg + d.payload_kg(t);
+        let payload_kg = d.payload_kg(t);
+        let mass = m.mass_kg + payload_kg;
         // Generalized forces of the downward forces (heave, roll, pitch, modes),
         // magnet by magnet, all of them at once.
         // Summed as a tree over the magnets (pairs, then the pairs' sums):
@@ -876,7 +883,8 @@ impl Evaluator {
         let lateral_f = ((fl[0] + fl[1]) + (fl[2] + fl[3])) + ((fl[4] + fl[5]) + d.wind_force_n(t));
         let yaw_t = (x_m[0].mul_add(fl[0], x_m[1] * fl[1]) + x_m[2].mul_add(fl[2], x_m[3] * fl[3]))
             + x_m[4].mul_add(fl[4], x_m[5] * fl[5]);
-        let (inv_mass, r) = (1.0 / mass, &self.layout.rates);
+        let inv_mass = self.inv_mass[usize::from(payload_kg != 0.0)];
+        let r = &self.layout.rates;
         // The vertical group: rates, then accelerations lane by lane (Eq.
         // 4.12-4.14; each lane's coefficients in `Layout::rates`).
         let mut scale = r.force_scale;
