@@ -869,10 +869,9 @@ impl Evaluator {
         gravity[0] = mass * m.gravity_m_s2;
         let mut down = [0.0; GENERALIZED_DOWN];
         for j in 0..GENERALIZED_DOWN {
-            down[j] = ((wt[0][j].mul_add(fd[0], wt[1][j] * fd[1])
+            down[j] = (wt[0][j].mul_add(fd[0], wt[1][j] * fd[1])
                 + wt[2][j].mul_add(fd[2], wt[3][j] * fd[3]))
-                + wt[4][j].mul_add(fd[4], wt[5][j] * fd[5]))
-                + gravity[j];
+                + wt[4][j].mul_add(fd[4], wt[5][j].mul_add(fd[5], gravity[j]));
         }
         // The lateral forces at each station: the magnet's and its skid's.
         let mut fl = [0.0; MAGNETS];
@@ -892,8 +891,9 @@ impl Evaluator {
         for j in 0..GENERALIZED_DOWN {
             let (q, v) = (x[VERTICAL + j], x[VERTICAL_RATE + j]);
             dx[VERTICAL + j] = v;
+            // The generalized force last: the stage's chain waits on it alone.
             dx[VERTICAL_RATE + j] =
-                r.stiffness[j].mul_add(q, r.damping[j].mul_add(v, down[j] * scale[j]));
+                down[j].mul_add(scale[j], r.stiffness[j].mul_add(q, r.damping[j] * v));
         }
         if d.lateral_hold_m(t).is_none() {
             dx[LATERAL] = x[LATERAL_RATE];
