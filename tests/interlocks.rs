@@ -413,14 +413,40 @@ fn lateral_limit_on_a_drifting_laser_lands() {
     });
 }
 
-/// The first logged tick a laser read beyond the lateral limit.
+/// The condition's onset as the debounce sees it: the first logged tick of
+/// the uninterrupted run of ticks with a laser beyond the lateral limit that
+/// ends in the trip. A bogie drifting past the limit does so slowly next to
+/// the lasers' noise, so the readings may cross it and fall back a few times
+/// first; each time the debounce starts again, as it is meant to. The first
+/// crossing is printed beside it, and must come no more than
+/// `CHATTER_MAX_S` before the onset.
 fn lateral_crossing_s(r: &RunReport) -> f64 {
+    const CHATTER_MAX_S: f64 = 0.002;
     let limit = config().interlocks.lateral_limit.limit.expect("a limit");
-    logged_samples(r)
-        .iter()
-        .find(|s| s.lateral_m.iter().any(|y| y.abs() > limit))
-        .map(|s| s.time_s)
-        .expect("a laser passed the limit")
+    let trip_s = r.loop_report.interlocks.first_fault_tick as f64 * r.period_s;
+    let (mut first_s, mut run_start_s) = (None, None);
+    for s in logged_samples(r).iter().take_while(|s| s.time_s <= trip_s) {
+        if s.lateral_m.iter().any(|y| y.abs() > limit) {
+            first_s.get_or_insert(s.time_s);
+            run_start_s.get_or_insert(s.time_s);
+        } else {
+            run_start_s = None;
+        }
+    }
+    let (first_s, onset_s) = (
+        first_s.expect("a laser passed the limit"),
+        run_start_s.expect("a laser was beyond the limit up to the trip"),
+    );
+    println!(
+        "lateral_limit: first crossing {:.2} ms before the uninterrupted run that tripped",
+        (onset_s - first_s) * 1e3
+    );
+    assert!(
+        onset_s - first_s <= CHATTER_MAX_S,
+        "the readings chattered about the limit for {} s",
+        onset_s - first_s
+    );
+    onset_s
 }
 
 #[test]
