@@ -2,75 +2,150 @@
 //!
 //! `W` xoshiro256++ streams (Blackman and Vigna 2019, seeded by SplitMix64
 //! from the chain's seed, one stream after the other) each give one 64-bit
-//! word a draw, and each 32-bit half of a word makes one lane's standard
-//! normal by the ziggurat (Marsaglia and Tsang 2000) of 1024 layers, built
-//! by the recursion of Doornik's ZIGNOR (which at 256 layers gives ZIGNOR's
-//! and rand_distr's tables) and used with ZIGNOR's symmetric uniform and
-//! rectangle test: the half's low 10 bits pick the layer i, its high 22 bits
-//! a uniform u in (-1, 1) (`(2j + 1) / 2^22` for the signed 22-bit j:
-//! symmetric about 0, never 0), and the sample `u x_i` is taken when it lies
-//! inside the layer's rectangle, `|u| < x_(i+1) / x_i`, 99.57 % of the time.
-//! That fast path runs for all lanes in one straight (vectorized) pass, as a
-//! test of the half against a per-layer bound. A lane outside its rectangle
-//! (about one 32-lane draw in eight has one) finishes the ziggurat's wedge or
-//! tail test, and after a rejection draws anew from a scalar xoshiro256++
-//! stream of its own, whose 64-bit words give the layer (low 10 bits) and a
-//! uniform in [-1, 1) (high 52 bits). The draws are exact standard normals
-//! up to the uniforms' grain (the fast path's samples are multiples of
-//! 2^-22 x_i), bit-for-bit repeatable for a seed.
+//! word a draw, and each word makes two independent standard normals by the
+//! Box-Muller transform (Box and Muller 1958): a radius `sqrt(-2 ln u)` and a
+//! direction uniform on the circle, whose cosine and sine are the two draws.
+//!
+//! - The radius: u = 1 - k 2^-38 from the word's high 38 bits k, so u lies in
+//!   [2^-38, 1] and the radius below 7.26 (the tail beyond it, of probability
+//!   2^-38, is left out). `ln u` by its exponent and `2 atanh((m - 1) / (m + 1))`
+//!   of its mantissa m in [1/sqrt 2, sqrt 2], a series to s^17.
+//! - The direction: an angle uniform in (0, pi/4) from the low 23 bits, its
+//!   cosine and sine by their Taylor series (to phi^16 and phi^15), then one
+//!   of the eight symmetries of the square from the next 3 bits (swap the two,
+//!   negate either): the images of the first octant under them tile the circle.
+//!
+//! No tables and no rejection: every lane takes the same straight
+//! (vectorized) pass of IEEE operations, fused multiply-adds rounding once,
+//! so the draws are the same bits on every tier. They are standard normals
+//! to within about 1e-15 relative, on a grain of 2^-38 in u and pi/4 2^-23
+//! in the angle; bit-for-bit repeatable for a seed.
 
-/// The bits of a fast-path half word that pick its layer, and the layer count.
-const LAYER_BITS: u32 = 10;
-const LAYERS: usize = 1 << LAYER_BITS;
-const LAYER_MASK: u32 = (1 << LAYER_BITS) - 1;
-/// The base layer's right edge, `r`, and the layers' common area, `v`, for
-/// 1024 layers: v = r f(r) + the tail's area beyond r, and the top layer
-/// closes at f(0) = 1 (solved to 60 digits).
-const R: f64 = 4.038_849_846_109_504;
-const V: f64 = 0.001_226_324_646_353_088;
-/// A fast-path word with its layer bits cleared is `2^31 u`.
-const WORD_SCALE: f64 = 1.0 / (1u64 << 31) as f64;
+/// The word's bits that make u (its high 38) and the angle (its low 26: the
+/// symmetry in the top 3, the angle within the octant in the low 23).
+const RADIUS_BITS: u32 = 38;
+const OCTANT_BITS: u32 = 23;
+const OCTANT_MASK: u64 = (1 << OCTANT_BITS) - 1;
 
-/// The right edges `x_0..=x_layers` of a ziggurat of `layers` layers of area
-/// `v` with its base layer's edge at `r`, as ZIGNOR builds them: x_0 = v / f(r)
-/// for the base strip and its tail, x_1 = r, x_layers = 0.
-fn edges(layers: usize, r: f64, v: f64) -> Vec<f64> {
-    let mut x = vec![0.0; layers + 1];
-    x[0] = v / density(r);
-    x[1] = r;
-    for i in 2..layers {
-        // Each layer has area v: x_(i-1) (f(x_i) - f(x_(i-1))) = v.
-        x[i] = (-2.0 * (v / x[i - 1] + density(x[i - 1])).ln()).sqrt();
-    }
-    x
+/// `2^52` as a double's bits: `from_bits(EXACT | n) - 2^52` is n exactly for n < 2^52.
+const EXACT: u64 = 0x4330_0000_0000_0000;
+const TWO_52: f64 = (1u64 << 52) as f64;
+
+/// ln 2 in two parts (fdlibm's): `LN2_HI` ends in 21 zero bits, so
+/// `e LN2_HI` is exact for the exponents here.
+const LN2_HI: f64 = 0.693_147_180_369_123_8;
+const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+
+/// 1 / (2j + 1), j = 0..=8: `atanh s = s sum t^j / (2j + 1)` with t = s^2.
+const ATANH: [f64; 9] = [
+    1.0,
+    1.0 / 3.0,
+    1.0 / 5.0,
+    1.0 / 7.0,
+    1.0 / 9.0,
+    1.0 / 11.0,
+    1.0 / 13.0,
+    1.0 / 15.0,
+    1.0 / 17.0,
+];
+
+/// `(-1)^j / (2j + 1)!`, j = 0..=7: `sin phi = phi sum SIN[j] t^j`, t = phi^2.
+const SIN: [f64; 8] = [
+    1.0,
+    -1.0 / 6.0,
+    1.0 / 120.0,
+    -1.0 / 5040.0,
+    1.0 / 362_880.0,
+    -1.0 / 39_916_800.0,
+    1.0 / 6_227_020_800.0,
+    -1.0 / 1_307_674_368_000.0,
+];
+
+/// `(-1)^j / (2j)!`, j = 0..=8: `cos phi = sum COS[j] t^j`, t = phi^2.
+const COS: [f64; 9] = [
+    1.0,
+    -1.0 / 2.0,
+    1.0 / 24.0,
+    -1.0 / 720.0,
+    1.0 / 40_320.0,
+    -1.0 / 3_628_800.0,
+    1.0 / 479_001_600.0,
+    -1.0 / 87_178_291_200.0,
+    1.0 / 20_922_789_888_000.0,
+];
+
+/// `sum c[j] t^j` (j = 0..8) given t^2, t^4 and t^8: Estrin's grouping, four
+/// fused multiply-adds deep.
+#[inline(always)]
+fn poly8(c: &[f64; 9], t: f64, t2: f64, t4: f64, t8: f64) -> f64 {
+    let low = c[3].mul_add(t, c[2]).mul_add(t2, c[1].mul_add(t, c[0]));
+    let high = c[7].mul_add(t, c[6]).mul_add(t2, c[5].mul_add(t, c[4]));
+    c[8].mul_add(t8, high.mul_add(t4, low))
 }
 
-/// The layers' right edges `x_i` and the density `f(x_i) = exp(-x_i^2 / 2)`;
-/// for the fast path, each layer's edge in word units, `x_i / 2^31`, and its
-/// rectangle's bound on a word's magnitude, `2^31 x_(i+1) / x_i` rounded up.
-#[derive(Debug, Clone)]
-struct Ziggurat {
-    x: [f64; LAYERS + 1],
-    f: [f64; LAYERS + 1],
-    edge: [f64; LAYERS],
-    bound: [i32; LAYERS],
+/// `sum c[j] t^j` (j = 0..7) given t^2 and t^4, as [`poly8`].
+#[inline(always)]
+fn poly7(c: &[f64; 8], t: f64, t2: f64, t4: f64) -> f64 {
+    let low = c[3].mul_add(t, c[2]).mul_add(t2, c[1].mul_add(t, c[0]));
+    let high = c[7].mul_add(t, c[6]).mul_add(t2, c[5].mul_add(t, c[4]));
+    high.mul_add(t4, low)
 }
 
-fn density(x: f64) -> f64 {
-    (-0.5 * x * x).exp()
+/// `-2 ln u` for u in (0, 1], u = 2^e m with m in [1/sqrt 2, sqrt 2]:
+/// `-2 (e ln 2 + 2 atanh s)`, s = (m - 1) / (m + 1), |s| < 0.172 (the
+/// series' first term left out is below 1e-15 of its sum). Bit operations,
+/// IEEE arithmetic and selects only, so a loop over lanes vectorizes.
+#[inline(always)]
+fn minus_two_ln(u: f64) -> f64 {
+    let bits = u.to_bits();
+    // The biased exponent (u is positive and normal) as a double, exactly.
+    let biased = f64::from_bits(EXACT | (bits >> 52)) - TWO_52;
+    let mantissa = f64::from_bits((bits & ((1 << 52) - 1)) | 1f64.to_bits());
+    let high = mantissa > std::f64::consts::SQRT_2;
+    let m = if high { 0.5 * mantissa } else { mantissa };
+    let e = if high {
+        biased - 1022.0
+    } else {
+        biased - 1023.0
+    };
+    // m - 1 is exact (Sterbenz).
+    let s = (m - 1.0) / (m + 1.0);
+    let t = s * s;
+    let (t2, t4) = (t * t, t * t * (t * t));
+    let ln_m = 2.0 * s * poly8(&ATANH, t, t2, t4, t4 * t4);
+    -2.0 * e.mul_add(LN2_HI, e.mul_add(LN2_LO, ln_m))
 }
 
-impl Ziggurat {
-    fn new() -> Self {
-        let mut x = [0.0; LAYERS + 1];
-        x.copy_from_slice(&edges(LAYERS, R, V));
-        let f = x.map(density);
-        let edge = std::array::from_fn(|i| x[i] * WORD_SCALE);
-        // A word m is inside when |m| < 2^31 x_(i+1) / x_i, that is when
-        // |m| is below the bound (a whole number, under 2^31).
-        let bound = std::array::from_fn(|i| (x[i + 1] / x[i] / WORD_SCALE).ceil() as i32);
-        Self { x, f, edge, bound }
-    }
+/// u in [2^-38, 1] from the word's high 38 bits k: `2 - (1 + k 2^-38)`, exact.
+#[inline(always)]
+fn radius_uniform(word: u64) -> f64 {
+    2.0 - f64::from_bits(1f64.to_bits() | (word >> (64 - RADIUS_BITS)) << (52 - RADIUS_BITS))
+}
+
+/// The angle in (0, pi/4) from the word's low 23 bits j: `(j + 1/2) pi/4 2^-23`.
+#[inline(always)]
+fn octant_angle(word: u64) -> f64 {
+    let j = f64::from_bits(EXACT | (word & OCTANT_MASK)) - TWO_52;
+    (j + 0.5) * (std::f64::consts::FRAC_PI_4 / (1u64 << OCTANT_BITS) as f64)
+}
+
+/// The two standard normals of one word (see the module's documentation).
+#[inline(always)]
+fn box_muller(word: u64) -> (f64, f64) {
+    let radius = minus_two_ln(radius_uniform(word)).sqrt();
+    let phi = octant_angle(word);
+    let t = phi * phi;
+    let (t2, t4) = (t * t, t * t * (t * t));
+    let cos = poly8(&COS, t, t2, t4, t4 * t4);
+    let sin = phi * poly7(&SIN, t, t2, t4);
+    // The symmetry of the square from bits 23-25: swap, then the signs.
+    let swap = (word >> OCTANT_BITS) & 1 == 1;
+    let (a, b) = if swap { (sin, cos) } else { (cos, sin) };
+    let sign = |bit: u32| ((word >> bit) & 1) << 63;
+    (
+        f64::from_bits((radius * a).to_bits() ^ sign(OCTANT_BITS + 1)),
+        f64::from_bits((radius * b).to_bits() ^ sign(OCTANT_BITS + 2)),
+    )
 }
 
 /// SplitMix64 (Steele, Lea and Flood 2014): the seeding xoshiro's authors give.
@@ -82,43 +157,6 @@ fn splitmix64(state: &mut u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// A fast-path half word as the signed word `2^31 u`: its layer bits replaced
-/// by the midpoint of their span, `2^10 j + 2^9` (so never `i32::MIN`).
-#[inline(always)]
-fn signed_word(half: u32) -> i32 {
-    ((half & !LAYER_MASK) | (LAYER_MASK + 1) >> 1) as i32
-}
-
-/// A uniform in [-1, 1) from a word's high 52 bits: the float in [2, 4)
-/// they make with exponent 1, less 3.
-fn symmetric_uniform(bits: u64) -> f64 {
-    f64::from_bits((bits >> 12) | 0x4000_0000_0000_0000) - 3.0
-}
-
-/// A uniform in (0, 1) from a word's high 52 bits (never 0: a logarithm takes it).
-fn open_uniform(bits: u64) -> f64 {
-    f64::from_bits((bits >> 12) | 0x3ff0_0000_0000_0000) - (1.0 - f64::EPSILON / 2.0)
-}
-
-/// One scalar xoshiro256++ stream, for the draws off the fast path.
-#[derive(Debug, Clone)]
-struct Stream([u64; 4]);
-
-impl Stream {
-    fn next(&mut self) -> u64 {
-        let s = &mut self.0;
-        let out = s[0].wrapping_add(s[3]).rotate_left(23).wrapping_add(s[0]);
-        let t = s[1] << 17;
-        s[2] ^= s[0];
-        s[3] ^= s[1];
-        s[1] ^= s[2];
-        s[0] ^= s[3];
-        s[2] ^= t;
-        s[3] = s[3].rotate_left(45);
-        out
-    }
-}
-
 /// `2 W` lanes of standard normal draws from `W` streams, one per lane per
 /// [`GaussianLanes::draw`].
 #[derive(Debug, Clone)]
@@ -126,13 +164,10 @@ pub struct GaussianLanes<const W: usize> {
     /// The streams' xoshiro256++ states, word by word (so a pass over the
     /// streams is a straight loop).
     s: [[u64; W]; 4],
-    slow: Stream,
-    table: Ziggurat,
 }
 
 impl<const W: usize> GaussianLanes<W> {
     pub fn new(seed: u64) -> Self {
-        const { assert!(W <= 16, "a draw marks its lanes in one 32-bit word") };
         let mut sm = seed;
         let mut s = [[0u64; W]; 4];
         for stream in 0..W {
@@ -140,31 +175,20 @@ impl<const W: usize> GaussianLanes<W> {
                 word[stream] = splitmix64(&mut sm);
             }
         }
-        let slow = Stream([
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-        ]);
-        Self {
-            s,
-            slow,
-            table: Ziggurat::new(),
-        }
+        Self { s }
     }
 
     /// One standard normal draw on every lane: stream k's word gives lanes
-    /// `[k][0]` (its low half) and `[k][1]` (its high half).
+    /// `[0][k]` (the cosine's) and `[1][k]` (the sine's).
     #[inline(always)]
-    pub fn draw(&mut self) -> [[f64; 2]; W] {
-        let mut halves = [[0u32; 2]; W];
+    pub fn draw(&mut self) -> [[f64; W]; 2] {
+        let mut words = [0u64; W];
         let [s0, s1, s2, s3] = &mut self.s;
         for k in 0..W {
-            let word = s0[k]
+            words[k] = s0[k]
                 .wrapping_add(s3[k])
                 .rotate_left(23)
                 .wrapping_add(s0[k]);
-            halves[k] = [word as u32, (word >> 32) as u32];
             let t = s1[k] << 17;
             s2[k] ^= s0[k];
             s3[k] ^= s1[k];
@@ -173,59 +197,11 @@ impl<const W: usize> GaussianLanes<W> {
             s2[k] ^= t;
             s3[k] = s3[k].rotate_left(45);
         }
-        let Ziggurat { edge, bound, .. } = &self.table;
-        let (halves, mut out, mut outside) = (halves.as_flattened(), [[0.0; 2]; W], 0u32);
-        let lanes = out.as_flattened_mut();
-        for l in 0..2 * W {
-            let (i, m) = ((halves[l] & LAYER_MASK) as usize, signed_word(halves[l]));
-            lanes[l] = f64::from(m) * edge[i];
-            outside |= u32::from(m.abs() >= bound[i]) << l;
-        }
-        if outside != 0 {
-            self.finish_outside(outside, halves, lanes);
+        let mut out = [[0.0; W]; 2];
+        for k in 0..W {
+            (out[0][k], out[1][k]) = box_muller(words[k]);
         }
         out
-    }
-
-    /// Finishes the lanes whose draw lies outside its layer's rectangle
-    /// (the set bits of `outside`).
-    #[cold]
-    fn finish_outside(&mut self, mut outside: u32, halves: &[u32], out: &mut [f64]) {
-        while outside != 0 {
-            let l = outside.trailing_zeros() as usize;
-            out[l] = self.finish((halves[l] & LAYER_MASK) as usize, out[l]);
-            outside &= outside - 1;
-        }
-    }
-
-    /// The ziggurat's slow path for a draw `x` of layer `i` outside its
-    /// rectangle: the tail beyond r for the base layer, the wedge test
-    /// under the density for the others, and whole new draws after a rejection.
-    fn finish(&mut self, mut i: usize, mut x: f64) -> f64 {
-        let Ziggurat { x: xt, f, .. } = &self.table;
-        loop {
-            if i == 0 {
-                // Marsaglia's tail method: x = r + E1 / r (E exponential),
-                // kept when 2 E2 >= (E1 / r)^2.
-                loop {
-                    let a = open_uniform(self.slow.next()).ln() / R;
-                    let b = open_uniform(self.slow.next()).ln();
-                    if -2.0 * b >= a * a {
-                        return if x < 0.0 { a - R } else { R - a };
-                    }
-                }
-            }
-            let u = open_uniform(self.slow.next());
-            if f[i + 1] + (f[i] - f[i + 1]) * u < density(x) {
-                return x;
-            }
-            let bits = self.slow.next();
-            i = (bits & u64::from(LAYER_MASK)) as usize;
-            x = symmetric_uniform(bits) * xt[i];
-            if x.abs() < xt[i + 1] {
-                return x;
-            }
-        }
     }
 }
 
@@ -233,49 +209,76 @@ impl<const W: usize> GaussianLanes<W> {
 mod tests {
     use super::*;
 
+    /// Words spread over every bit pattern: SplitMix64's, and the ends of
+    /// both fields (k = 0 and k = 2^38 - 1; j = 0 and j = 2^23 - 1).
+    fn sample_words() -> impl Iterator<Item = u64> {
+        let mut state = 3;
+        let ends = [
+            0,
+            u64::MAX,
+            OCTANT_MASK,
+            !OCTANT_MASK,
+            1 << 26,
+            (1 << 26) - 1,
+        ];
+        ends.into_iter()
+            .chain((0..200_000).map(move |_| splitmix64(&mut state)))
+    }
+
     #[test]
-    fn the_tables_are_doorniks() {
-        // ZIGNOR's construction with its constants for 256 layers gives its
-        // (and rand_distr's) first edges and the last one.
-        let x = edges(256, 3.654_152_885_361_009, 0.004_928_673_233_99);
-        assert!((x[0] - 3.910_757_959_537_09).abs() < 1e-12);
-        assert!((x[2] - 3.449_278_298_560_964).abs() < 1e-12);
-        assert!((x[255] - 0.215_241_895_913_273_8).abs() < 1e-12);
-        // The same construction for 1024 layers: each layer has area v, the
-        // top one (up to f(0) = 1) too ...
-        let z = Ziggurat::new();
-        assert_eq!(z.f[LAYERS], 1.0);
-        for i in 2..=LAYERS {
-            let area = z.x[i - 1] * (z.f[i] - z.f[i - 1]);
-            assert!((area - V).abs() < 1e-11 * V, "layer {i}: {area}");
+    fn the_radius_and_the_angle_are_the_exact_functions_to_a_few_ulp() {
+        let (mut radius_err, mut angle_err) = (0.0f64, 0.0f64);
+        let (mut smallest_u, mut largest_radius) = (1.0f64, 0.0f64);
+        for word in sample_words() {
+            let u = radius_uniform(word);
+            assert!(u > 0.0 && u <= 1.0, "u {u}");
+            smallest_u = smallest_u.min(u);
+            // The radius against std's ln (correctly rounded to within an ulp).
+            let exact = (-2.0 * u.ln()).sqrt();
+            let ours = minus_two_ln(u).sqrt();
+            largest_radius = largest_radius.max(ours);
+            radius_err = radius_err.max((ours - exact).abs() / exact.max(f64::MIN_POSITIVE));
+            // The angle's cosine and sine against std's.
+            let phi = octant_angle(word);
+            assert!(phi > 0.0 && phi < std::f64::consts::FRAC_PI_4);
+            let t = phi * phi;
+            let (t2, t4) = (t * t, t * t * (t * t));
+            let cos = poly8(&COS, t, t2, t4, t4 * t4);
+            let sin = phi * poly7(&SIN, t, t2, t4);
+            angle_err = angle_err
+                .max((cos - phi.cos()).abs())
+                .max((sin - phi.sin()).abs());
         }
-        // ... and so has the base strip, as r f(r) and the tail beyond r
-        // (Simpson's rule over 10 standard deviations).
-        let (n, h) = (100_000, 10.0 / 100_000.0);
-        let tail = h / 3.0
-            * (0..=n)
-                .map(|k| {
-                    let weight = match k {
-                        0 | 100_000 => 1.0,
-                        _ if k % 2 == 1 => 4.0,
-                        _ => 2.0,
-                    };
-                    weight * density(R + k as f64 * h)
-                })
-                .sum::<f64>();
-        assert!((R * density(R) + tail - V).abs() < 1e-11 * V, "tail {tail}");
-        assert!((z.x[0] * z.f[1] - V).abs() < 1e-15 * V);
-        // The fast path's words: a word is inside its layer's rectangle
-        // exactly when its sample is, at the rectangle's edge too.
-        for i in 0..LAYERS {
-            assert_eq!(z.edge[i] / WORD_SCALE, z.x[i]);
-            let b = z.bound[i];
-            for m in [b.saturating_sub(1), b] {
-                let sample = f64::from(m) * z.edge[i];
-                assert_eq!(m < b, sample < z.x[i + 1], "layer {i}, word {m}");
-            }
+        assert_eq!(smallest_u, (-38f64).exp2(), "the word's 38 bits span u");
+        assert!((largest_radius - (76.0 * std::f64::consts::LN_2).sqrt()).abs() < 1e-14);
+        assert!(radius_err < 1e-15, "radius relative error {radius_err:e}");
+        assert!(angle_err < 4e-16, "cos/sin error {angle_err:e}");
+    }
+
+    #[test]
+    fn a_word_makes_a_point_of_the_plane_uniform_in_direction() {
+        // The two draws of a word are r (cos, sin) of one angle: r is their
+        // norm, and the eight symmetries put the angle in each octant alike.
+        let mut octants = [0u32; 8];
+        let n = 200_006.0f64;
+        for word in sample_words() {
+            let (a, b) = box_muller(word);
+            let r = minus_two_ln(radius_uniform(word)).sqrt();
+            assert!(
+                (a.hypot(b) - r).abs() <= 4e-16 * r.max(1.0),
+                "word {word:#x}"
+            );
+            let angle = b.atan2(a).rem_euclid(std::f64::consts::TAU);
+            octants[(angle / std::f64::consts::FRAC_PI_4) as usize % 8] += 1;
         }
-        assert_eq!(z.bound[LAYERS - 1], 0, "the top layer has no rectangle");
+        for (o, &count) in octants.iter().enumerate() {
+            let p = 1.0 / 8.0;
+            let sigma = (n * p * (1.0 - p)).sqrt();
+            assert!(
+                (f64::from(count) - n * p).abs() < 5.0 * sigma,
+                "octant {o}: {count}"
+            );
+        }
     }
 
     /// The fraction of draws beyond `k` standard deviations.
@@ -315,19 +318,19 @@ mod tests {
         let mut b = GaussianLanes::<2>::new(1);
         let mut c = GaussianLanes::<2>::new(2);
         let (mut same_seed_equal, mut other_seed_equal) = (true, 0);
-        // Lanes 0 and 1 share a word, lanes 0 and 2 do not.
-        let (mut halves, mut streams) = (0.0, 0.0);
+        // Lanes [0][0] and [1][0] share a word, [0][0] and [0][1] do not.
+        let (mut pair, mut streams) = (0.0, 0.0);
         for _ in 0..10_000 {
             let (x, y, z) = (a.draw(), b.draw(), c.draw());
             same_seed_equal &= x == y;
             other_seed_equal += usize::from(x == z);
-            halves += x[0][0] * x[0][1];
-            streams += x[0][0] * x[1][0];
+            pair += x[0][0] * x[1][0];
+            streams += x[0][0] * x[0][1];
         }
         assert!(same_seed_equal);
         assert_eq!(other_seed_equal, 0);
-        for (pair, sum) in [("a word's halves", halves), ("two streams", streams)] {
-            assert!((sum / 10_000.0).abs() < 0.05, "{pair} correlate: {sum}");
+        for (which, sum) in [("a word's two draws", pair), ("two streams", streams)] {
+            assert!((sum / 10_000.0).abs() < 0.05, "{which} correlate: {sum}");
         }
     }
 }
