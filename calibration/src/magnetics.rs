@@ -163,8 +163,11 @@ pub struct MagnetAnchor {
 }
 
 /// `N` magnets' anchors, one array per term, so that [`MagnetModel::points_near`]
-/// runs over all of them in straight loops the compiler vectorizes.
+/// runs over all of them in straight loops the compiler vectorizes. Aligned
+/// to a cache line: with N = 8 each array is one line, and a vector load
+/// never splits across two.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
 pub struct AnchorBank<const N: usize> {
     gap_m: [f64; N],
     inv_gap: [f64; N],
@@ -235,8 +238,9 @@ impl<const N: usize> AnchorBank<N> {
 }
 
 /// The laws' factors at `N` points, one array per factor (the fields of
-/// [`MagnetPoint`], plus 1 / z).
+/// [`MagnetPoint`], plus 1 / z); aligned like [`AnchorBank`].
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
 pub struct PointBank<const N: usize> {
     pub inv_gap: [f64; N],
     pub inv_gap2: [f64; N],

@@ -59,8 +59,9 @@ impl Butterworth {
 
 /// The running state of one filter on each of `N` channels (transposed
 /// direct form II), stored section by section so one pass over the channels
-/// is a straight vectorizable loop.
+/// is a straight vectorizable loop; aligned to a cache line (`aligned.rs`).
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
 pub struct FilterBank<const N: usize> {
     z1: [[f64; N]; MAX_SECTIONS],
     z2: [[f64; N]; MAX_SECTIONS],

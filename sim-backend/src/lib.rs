@@ -4,6 +4,7 @@
 //! open-loop scenario runner ([`scenario`]) checks the physics apart from any
 //! controller.
 
+mod aligned;
 pub mod butterworth;
 pub mod disturbance;
 pub mod faults;

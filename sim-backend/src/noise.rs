@@ -160,9 +160,10 @@ fn splitmix64(state: &mut u64) -> u64 {
 /// `2 W` lanes of standard normal draws from `W` streams, one per lane per
 /// [`GaussianLanes::draw`].
 #[derive(Debug, Clone)]
+#[repr(C, align(64))]
 pub struct GaussianLanes<const W: usize> {
     /// The streams' xoshiro256++ states, word by word (so a pass over the
-    /// streams is a straight loop).
+    /// streams is a straight loop), cache-line aligned (`aligned.rs`).
     s: [[u64; W]; 4],
 }
 

@@ -11,6 +11,7 @@ use std::cell::OnceCell;
 
 use maglev_calibration::magnetics::{any_lane, larger, smaller, AnchorBank, ANCHOR_REFRESH};
 
+use crate::aligned::CacheAligned;
 use crate::disturbance::Disturbances;
 use crate::isa::{vectorized, HotPath, Tier};
 use crate::model::{BogieModel, Coords, MAGNETS, MAX_MODES};
@@ -38,7 +39,8 @@ const MODE: usize = 3;
 /// Length of the state vector.
 const NX: usize = 32;
 
-type StateVec = [f64; NX];
+/// The state, cache-line aligned (see `aligned.rs`).
+type StateVec = CacheAligned<[f64; NX]>;
 
 /// How the coils are driven.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -197,10 +199,10 @@ const LANES: usize = 8;
 /// forces (model.rs: 1 on heave, y on roll, -x on pitch, the mode shape on
 /// each mode), and the coefficients of the accelerations (reciprocal
 /// inertias: multiplications, not divisions).
+/// Its arrays are whole cache lines from an aligned start (the scalar last).
 #[derive(Debug, Clone, Copy)]
+#[repr(C, align(64))]
 struct Layout {
-    /// 1 / the inertia about z (1 / (kg m^2)).
-    inv_yaw_inertia: f64,
     x_m: [f64; LANES],
     y_m: [f64; LANES],
     stagger_m: [f64; LANES],
@@ -208,6 +210,8 @@ struct Layout {
     /// Row i: magnet i's weights on [heave, roll, pitch, mode 1..4, (unused)].
     down_weights: [[f64; GENERALIZED_DOWN]; MAGNETS],
     rates: VerticalRates,
+    /// 1 / the inertia about z (1 / (kg m^2)).
+    inv_yaw_inertia: f64,
 }
 
 /// The coefficients of each lane of the vertical group's acceleration,
@@ -216,6 +220,7 @@ struct Layout {
 /// heave lane's 1 / mass comes with each evaluation: a payload changes it).
 /// The modes' lanes are Eq. 4.14, `q'' = -w^2 q - 2 zeta w q' + Psi^T F`.
 #[derive(Debug, Clone, Copy)]
+#[repr(C, align(64))]
 struct VerticalRates {
     force_scale: [f64; GENERALIZED_DOWN],
     stiffness: [f64; GENERALIZED_DOWN],
@@ -281,6 +286,7 @@ impl Layout {
 /// magnets are straight and vectorizable). Nothing here depends on the
 /// inputs, so the evaluation at the start of a step serves every input.
 #[derive(Debug, Clone, Copy, Default)]
+#[repr(C, align(64))]
 struct Forces {
     gap_m: [f64; LANES],
     gap_rate_m_s: [f64; LANES],
@@ -306,7 +312,7 @@ struct Forces {
 
 impl Plant {
     pub fn new(model: BogieModel, config: PlantConfig) -> Self {
-        let mut x = [0.0; NX];
+        let mut x = CacheAligned([0.0; NX]);
         match config.initial {
             InitialState::Resting => {
                 x[0] = model.resting_gap_m + model.skid_static_compression_m();
@@ -364,7 +370,7 @@ impl Plant {
         for _ in 0..50 {
             let ev = &self.ev;
             let forces = ev.forces(self.t, &self.x);
-            let mut dx = [0.0; NX];
+            let mut dx = CacheAligned([0.0; NX]);
             ev.mechanics(self.t, &self.x, &forces, &mut dx);
             for k in 0..self.ev.model.modes {
                 let w2 = self.ev.model.mode_omega_rad_s[k].powi(2);
@@ -459,7 +465,11 @@ impl Plant {
         let mut k1 = self.now.dx;
         k1[CURRENT..CURRENT + LANES].copy_from_slice(&self.ev.coils(&self.now.forces).1);
         let x1 = axpy(&x0, 0.5 * h, &k1);
-        let (mut x2, mut x3, mut middle) = ([0.0; NX], [0.0; NX], [0.0; NX]);
+        let (mut x2, mut x3, mut middle) = (
+            CacheAligned([0.0; NX]),
+            CacheAligned([0.0; NX]),
+            CacheAligned([0.0; NX]),
+        );
         let mut stage = |t, x: &StateVec, out: &mut StateVec, end| {
             let work = Stage {
                 ev: &self.ev,
@@ -844,7 +854,7 @@ impl Evaluator {
         // Built in place in a local (which nothing else can reach, so the
         // loops writing it vectorize), returned straight into the caller's.
         let forces = self.forces(t, x);
-        let mut dx = [0.0; NX];
+        let mut dx = CacheAligned([0.0; NX]);
         self.mechanics(t, x, &forces, &mut dx);
         dx[CURRENT..CURRENT + LANES].copy_from_slice(&self.coils(&forces).1);
         Evaluation { forces, dx }
@@ -971,7 +981,7 @@ impl HotPath for Stage<'_> {
             }
             StageEnd::Third => {
                 // Summed into a local too (see Last).
-                let mut sum = [0.0; NX];
+                let mut sum = CacheAligned([0.0; NX]);
                 for j in 0..NX {
                     sum[j] = middle[j] + k[j];
                 }
@@ -983,7 +993,7 @@ impl HotPath for Stage<'_> {
                 // through `out` the loop would stay scalar, since the stage's
                 // references come in one struct and the compiler cannot prove
                 // them apart.
-                let mut end = [0.0; NX];
+                let mut end = CacheAligned([0.0; NX]);
                 for j in 0..NX {
                     end[j] = (h / 6.0).mul_add((self.k1[j] + k[j]) + 2.0 * middle[j], x0[j]);
                 }
@@ -1008,7 +1018,7 @@ impl Default for Evaluation {
     fn default() -> Self {
         Self {
             forces: Forces::default(),
-            dx: [0.0; NX],
+            dx: CacheAligned([0.0; NX]),
         }
     }
 }
@@ -1016,6 +1026,7 @@ impl Default for Evaluation {
 /// What each amplifier does over one step, padded to [`LANES`] (the extra
 /// lanes carry no current and no command).
 #[derive(Debug, Clone, Copy, Default)]
+#[repr(C, align(64))]
 struct CoilDrive {
     command_a: [f64; LANES],
     /// The amplifier's gain K_A (Eq. 4.21) when it is enabled, else 0.
@@ -1031,6 +1042,7 @@ struct CoilDrive {
 
 /// Every magnet's place in the state: see [`Evaluator::stations_at`].
 #[derive(Debug, Clone, Copy, Default)]
+#[repr(C, align(64))]
 struct Stations {
     gap_m: [f64; LANES],
     gap_rate_m_s: [f64; LANES],
@@ -1041,7 +1053,7 @@ struct Stations {
 
 #[inline(always)]
 fn axpy(x: &StateVec, a: f64, k: &StateVec) -> StateVec {
-    let mut out = [0.0; NX];
+    let mut out = CacheAligned([0.0; NX]);
     for j in 0..NX {
         out[j] = a.mul_add(k[j], x[j]);
     }

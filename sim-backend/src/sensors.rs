@@ -10,6 +10,7 @@ use maglev_drivers::{AdcRange, InputScan, SignalIndex};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
+use crate::aligned::CacheAligned;
 use crate::noise::GaussianLanes;
 
 use crate::butterworth::{Butterworth, FilterBank};
@@ -217,9 +218,10 @@ const LANES: usize = CHANNELS.div_ceil(8) * 8;
 /// The analog front end: from the true state to one scan of volts.
 #[derive(Debug, Clone)]
 pub struct SensorChain {
-    /// The sensors' curves, coefficient by coefficient across the lanes.
-    curve: [[f64; LANES]; 4],
-    noise_rms_v: [f64; LANES],
+    /// The sensors' curves, coefficient by coefficient across the lanes
+    /// (this and every lane array here cache-line aligned, `aligned.rs`).
+    curve: CacheAligned<[[f64; LANES]; 4]>,
+    noise_rms_v: CacheAligned<[f64; LANES]>,
     lateral_x_m: [f64; 2],
     filter: Butterworth,
     state: FilterBank<LANES>,
@@ -240,8 +242,8 @@ impl SensorChain {
             noise_rms_v[c] = set.noise_rms_v[c];
         }
         Self {
-            curve,
-            noise_rms_v,
+            curve: CacheAligned(curve),
+            noise_rms_v: CacheAligned(noise_rms_v),
             lateral_x_m: set.lateral_x_m,
             filter: Butterworth::low_pass(aa.order, aa.cutoff_hz, p.sensors.sample_rate_hz),
             state: FilterBank::default(),
@@ -253,8 +255,8 @@ impl SensorChain {
 
     /// The physical quantity every lane senses (0 on the extra lanes).
     #[inline(always)]
-    fn quantities(&self, s: &SensedState) -> [f64; LANES] {
-        let mut q = [0.0; LANES];
+    fn quantities(&self, s: &SensedState) -> CacheAligned<[f64; LANES]> {
+        let mut q = CacheAligned([0.0; LANES]);
         q[GAP..GAP + MAGNETS].copy_from_slice(&s.gap_m);
         q[HALL..HALL + MAGNETS].copy_from_slice(&s.flux_density_t);
         q[ACCEL..ACCEL + MAGNETS].copy_from_slice(&s.accel_m_s2);
@@ -275,8 +277,8 @@ impl SensorChain {
     fn sample_portable(&mut self, sensed: &SensedState) -> [f64; CHANNELS] {
         let q = self.quantities(sensed);
         // Each sensor's curve (as `SensorCurve::volts`).
-        let [c0, c1, c2, c3] = &self.curve;
-        let mut volts = [0.0; LANES];
+        let [c0, c1, c2, c3] = &*self.curve;
+        let mut volts = CacheAligned([0.0; LANES]);
         for l in 0..LANES {
             volts[l] = cubic(q[l], [c0[l], c1[l], c2[l], c3[l]]);
         }
