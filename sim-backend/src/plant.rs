@@ -312,7 +312,7 @@ struct Forces {
 
 impl Plant {
     pub fn new(model: BogieModel, config: PlantConfig) -> Self {
-        let mut x = CacheAligned([0.0; NX]);
+        let mut x = StateVec::default();
         match config.initial {
             InitialState::Resting => {
                 x[0] = model.resting_gap_m + model.skid_static_compression_m();
@@ -370,7 +370,7 @@ impl Plant {
         for _ in 0..50 {
             let ev = &self.ev;
             let forces = ev.forces(self.t, &self.x);
-            let mut dx = CacheAligned([0.0; NX]);
+            let mut dx = StateVec::default();
             ev.mechanics(self.t, &self.x, &forces, &mut dx);
             for k in 0..self.ev.model.modes {
                 let w2 = self.ev.model.mode_omega_rad_s[k].powi(2);
@@ -466,9 +466,9 @@ impl Plant {
         k1[CURRENT..CURRENT + LANES].copy_from_slice(&self.ev.coils(&self.now.forces).1);
         let x1 = axpy(&x0, 0.5 * h, &k1);
         let (mut x2, mut x3, mut middle) = (
-            CacheAligned([0.0; NX]),
-            CacheAligned([0.0; NX]),
-            CacheAligned([0.0; NX]),
+            StateVec::default(),
+            StateVec::default(),
+            StateVec::default(),
         );
         let mut stage = |t, x: &StateVec, out: &mut StateVec, end| {
             let work = Stage {
@@ -854,7 +854,7 @@ impl Evaluator {
         // Built in place in a local (which nothing else can reach, so the
         // loops writing it vectorize), returned straight into the caller's.
         let forces = self.forces(t, x);
-        let mut dx = CacheAligned([0.0; NX]);
+        let mut dx = StateVec::default();
         self.mechanics(t, x, &forces, &mut dx);
         dx[CURRENT..CURRENT + LANES].copy_from_slice(&self.coils(&forces).1);
         Evaluation { forces, dx }
@@ -981,7 +981,7 @@ impl HotPath for Stage<'_> {
             }
             StageEnd::Third => {
                 // Summed into a local too (see Last).
-                let mut sum = CacheAligned([0.0; NX]);
+                let mut sum = StateVec::default();
                 for j in 0..NX {
                     sum[j] = middle[j] + k[j];
                 }
@@ -993,7 +993,7 @@ impl HotPath for Stage<'_> {
                 // through `out` the loop would stay scalar, since the stage's
                 // references come in one struct and the compiler cannot prove
                 // them apart.
-                let mut end = CacheAligned([0.0; NX]);
+                let mut end = StateVec::default();
                 for j in 0..NX {
                     end[j] = (h / 6.0).mul_add((self.k1[j] + k[j]) + 2.0 * middle[j], x0[j]);
                 }
@@ -1018,7 +1018,7 @@ impl Default for Evaluation {
     fn default() -> Self {
         Self {
             forces: Forces::default(),
-            dx: CacheAligned([0.0; NX]),
+            dx: StateVec::default(),
         }
     }
 }
@@ -1053,7 +1053,7 @@ struct Stations {
 
 #[inline(always)]
 fn axpy(x: &StateVec, a: f64, k: &StateVec) -> StateVec {
-    let mut out = CacheAligned([0.0; NX]);
+    let mut out = StateVec::default();
     for j in 0..NX {
         out[j] = a.mul_add(k[j], x[j]);
     }
