@@ -74,21 +74,19 @@ const COS: [f64; 9] = [
     1.0 / 20_922_789_888_000.0,
 ];
 
-/// `sum c[j] t^j` (j = 0..8) given t^2, t^4 and t^8: Estrin's grouping, four
+/// `sum c[j] t^j` (j = 0..7) given t^2 and t^4: Estrin's grouping, three
 /// fused multiply-adds deep.
-#[inline(always)]
-fn poly8(c: &[f64; 9], t: f64, t2: f64, t4: f64, t8: f64) -> f64 {
-    let low = c[3].mul_add(t, c[2]).mul_add(t2, c[1].mul_add(t, c[0]));
-    let high = c[7].mul_add(t, c[6]).mul_add(t2, c[5].mul_add(t, c[4]));
-    c[8].mul_add(t8, high.mul_add(t4, low))
-}
-
-/// `sum c[j] t^j` (j = 0..7) given t^2 and t^4, as [`poly8`].
 #[inline(always)]
 fn poly7(c: &[f64; 8], t: f64, t2: f64, t4: f64) -> f64 {
     let low = c[3].mul_add(t, c[2]).mul_add(t2, c[1].mul_add(t, c[0]));
     let high = c[7].mul_add(t, c[6]).mul_add(t2, c[5].mul_add(t, c[4]));
     high.mul_add(t4, low)
+}
+
+/// `sum c[j] t^j` (j = 0..8) given t^2, t^4 and t^8: [`poly7`] and the last term.
+#[inline(always)]
+fn poly8(c: &[f64; 9], t: f64, t2: f64, t4: f64, t8: f64) -> f64 {
+    c[8].mul_add(t8, poly7(&std::array::from_fn(|j| c[j]), t, t2, t4))
 }
 
 /// `-2 ln u` for u in (0, 1], u = 2^e m with m in [1/sqrt 2, sqrt 2]:
@@ -129,15 +127,28 @@ fn octant_angle(word: u64) -> f64 {
     (j + 0.5) * (std::f64::consts::FRAC_PI_4 / (1u64 << OCTANT_BITS) as f64)
 }
 
+/// The radius `sqrt(-2 ln u)` of one word.
+#[inline(always)]
+fn radius(word: u64) -> f64 {
+    minus_two_ln(radius_uniform(word)).sqrt()
+}
+
+/// The cosine and sine of an angle in (0, pi/4), by their Taylor series.
+#[inline(always)]
+fn octant_cos_sin(phi: f64) -> (f64, f64) {
+    let t = phi * phi;
+    let (t2, t4) = (t * t, t * t * (t * t));
+    (
+        poly8(&COS, t, t2, t4, t4 * t4),
+        phi * poly7(&SIN, t, t2, t4),
+    )
+}
+
 /// The two standard normals of one word (see the module's documentation).
 #[inline(always)]
 fn box_muller(word: u64) -> (f64, f64) {
-    let radius = minus_two_ln(radius_uniform(word)).sqrt();
-    let phi = octant_angle(word);
-    let t = phi * phi;
-    let (t2, t4) = (t * t, t * t * (t * t));
-    let cos = poly8(&COS, t, t2, t4, t4 * t4);
-    let sin = phi * poly7(&SIN, t, t2, t4);
+    let radius = radius(word);
+    let (cos, sin) = octant_cos_sin(octant_angle(word));
     // The symmetry of the square from bits 23-25: swap, then the signs.
     let swap = (word >> OCTANT_BITS) & 1 == 1;
     let (a, b) = if swap { (sin, cos) } else { (cos, sin) };
@@ -236,16 +247,13 @@ mod tests {
             smallest_u = smallest_u.min(u);
             // The radius against std's ln (correctly rounded to within an ulp).
             let exact = (-2.0 * u.ln()).sqrt();
-            let ours = minus_two_ln(u).sqrt();
+            let ours = radius(word);
             largest_radius = largest_radius.max(ours);
             radius_err = radius_err.max((ours - exact).abs() / exact.max(f64::MIN_POSITIVE));
             // The angle's cosine and sine against std's.
             let phi = octant_angle(word);
             assert!(phi > 0.0 && phi < std::f64::consts::FRAC_PI_4);
-            let t = phi * phi;
-            let (t2, t4) = (t * t, t * t * (t * t));
-            let cos = poly8(&COS, t, t2, t4, t4 * t4);
-            let sin = phi * poly7(&SIN, t, t2, t4);
+            let (cos, sin) = octant_cos_sin(phi);
             angle_err = angle_err
                 .max((cos - phi.cos()).abs())
                 .max((sin - phi.sin()).abs());
@@ -264,7 +272,7 @@ mod tests {
         let n = 200_006.0f64;
         for word in sample_words() {
             let (a, b) = box_muller(word);
-            let r = minus_two_ln(radius_uniform(word)).sqrt();
+            let r = radius(word);
             assert!(
                 (a.hypot(b) - r).abs() <= 4e-16 * r.max(1.0),
                 "word {word:#x}"
