@@ -110,6 +110,26 @@ fn a_loop_stall_shorter_than_the_watchdog_rides_through_in_lockstep() {
 }
 
 #[test]
+fn a_daq_outage_within_the_control_free_budget_rides_through() {
+    // 2 ms of failed reads, under the budget (0.2 x the heave pole's
+    // 23.2 ms e-folding time = 4.65 ms): the loop retries every tick with
+    // the outputs held, logs the unread scans (the 2 ms and the tick it
+    // ends on) as dropouts, and goes on.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let r = run(
+        "six-decentralized",
+        dir.path(),
+        Some(InjectedFault::DaqTimeout { duration_s: 0.002 }),
+    );
+    assert_rides_through(&r);
+    assert_eq!(r.loop_report.unread_scans, 21);
+    assert_eq!(
+        r.logger.dropped_ticks, 21,
+        "the unread scans are dropouts in the log"
+    );
+}
+
+#[test]
 fn a_loop_stall_longer_than_the_watchdog_drops_the_bogie_onto_its_skids() {
     // 20 ms without a heartbeat toggle: the amplifiers' watchdog (5 ms)
     // disables them during the stall, whatever the daemon does after it.

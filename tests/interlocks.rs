@@ -246,11 +246,11 @@ fn logged_events(r: &RunReport) -> Vec<serde_json::Value> {
         .collect()
 }
 
-/// The log's `controller_degraded` events.
-fn degradations(r: &RunReport) -> Vec<serde_json::Value> {
+/// The log's `magnet_lost` events.
+fn magnets_lost(r: &RunReport) -> Vec<serde_json::Value> {
     logged_events(r)
         .into_iter()
-        .filter(|e| e["event"] == "controller_degraded")
+        .filter(|e| e["event"] == "magnet_lost")
         .collect()
 }
 
@@ -297,11 +297,10 @@ fn daq_error_on_a_read_timeout_is_a_safe_off() {
 }
 
 #[test]
-fn current_disagree_on_a_dead_amplifier_lands_on_the_four_corners() {
-    // Amplifier 3 (middle left) dies mid-hold: the landing switches to
-    // six-decentralized's degraded configuration, four-decentralized on
-    // magnets 1, 2, 5, 6, started afresh at that tick's measurements;
-    // magnet 4, healthy, lets go and the corners carry the bogie down.
+fn current_disagree_on_a_dead_amplifier_lands_on_the_other_five() {
+    // Amplifier 3 (middle left) dies mid-hold: its coil freewheels to zero,
+    // the trip loses it (`magnet_lost`), and the landing goes on the other
+    // five, each PID on its own gap (SAFETY.md, "Losing a magnet").
     let case = Case {
         lost: Some(3),
         ..Case::new(
@@ -310,31 +309,34 @@ fn current_disagree_on_a_dead_amplifier_lands_on_the_four_corners() {
         )
     };
     let ran = run_case(&case);
-    let (switched, samples) = (degradations(&ran.r), logged_samples(&ran.r));
+    let (lost, samples) = (magnets_lost(&ran.r), logged_samples(&ran.r));
     let il = check_trip(&case, ran).loop_report.interlocks;
     assert_eq!(il.first_fault_magnet, 3);
-    assert_eq!(switched.len(), 1, "{switched:?}");
-    assert_eq!(switched[0]["magnets"], serde_json::json!([1, 2, 5, 6]));
-    assert_eq!(switched[0]["tick"], il.first_fault_tick);
-    // The outcome: how far the corners strayed from their setpoints while
-    // the four-magnet controller took over and landed them.
+    assert_eq!(lost.len(), 1, "{lost:?}");
+    assert_eq!(lost[0]["magnet"], 3);
+    assert_eq!(lost[0]["driven"], serde_json::json!([1, 2, 4, 5, 6]));
+    assert_eq!(lost[0]["tick"], il.first_fault_tick);
+    // The outcome: how far the others strayed from their setpoints while
+    // they landed without magnet 3: the left corners, on its rail, carry
+    // its share through their integrators (1.6 mm at seed 7), far from
+    // the rail (the gap stays above 8 mm; `gap.min_safe_m` is 4 mm).
     let after: Vec<_> = samples
         .into_iter()
         .filter(|s| s.tick >= il.first_fault_tick)
         .collect();
-    let corners = [0, 1, 4, 5];
+    let others = [0, 1, 3, 4, 5];
     let peak_error_m = after
         .iter()
         .filter(|s| s.stage == StageKind::Land)
-        .flat_map(|s| corners.map(|i| (s.gap_m[i] - s.setpoint_gap_m[i]).abs()))
+        .flat_map(|s| others.map(|i| (s.gap_m[i] - s.setpoint_gap_m[i]).abs()))
         .fold(0.0, f64::max);
     println!(
-        "current_disagree: four corners after the switch: peak gap error {:.3} mm",
+        "current_disagree: the other five after the loss: peak gap error {:.3} mm",
         peak_error_m * 1e3
     );
-    assert!(peak_error_m < 0.0015, "{peak_error_m} m");
+    assert!(peak_error_m < 0.002, "{peak_error_m} m");
     let last = after.last().expect("samples after the trip");
-    assert_eq!(last.current_command_a[3], 0.0, "magnet 4 let go");
+    assert_eq!(last.current_command_a[2], 0.0, "magnet 3 is not commanded");
 }
 
 #[test]
@@ -347,11 +349,77 @@ fn current_disagree_on_an_open_coil_lands_on_the_other_five() {
         )
     };
     let ran = run_case(&case);
-    let switched = degradations(&ran.r);
+    let lost = magnets_lost(&ran.r);
     let r = check_trip(&case, ran);
     assert_eq!(r.loop_report.interlocks.first_fault_magnet, 5);
-    // A corner: the four-magnet configuration needs it, so no switch.
-    assert_eq!(switched, Vec::<serde_json::Value>::new());
+    assert_eq!(lost.len(), 1, "{lost:?}");
+    assert_eq!(lost[0]["driven"], serde_json::json!([1, 2, 3, 4, 6]));
+}
+
+#[test]
+fn unlandable_loss_of_a_four_magnet_corner_is_a_safe_off() {
+    // Coil 6 of four-decentralized-flux opens mid-hold: current_disagree
+    // loses it, and the three corners left cannot share the weight (the
+    // far corner, 1, would carry nothing): a landing on them pivots the
+    // bogie about the 2-5 diagonal and lifts corner 1 towards the rail
+    // (to 3.2 mm, measured before this interlock). The tick after the
+    // loss, unlandable_loss safes off instead.
+    let ran = run_case(&Case {
+        procedure: |_| "four-decentralized-flux".into(),
+        ..Case::new(
+            Fault::CurrentDisagree,
+            Some(InjectedFault::CoilOpen { magnet: 6 }),
+        )
+    });
+    let r = &ran.r;
+    let (_, spec) = *ran
+        .cfg
+        .interlocks
+        .entries()
+        .iter()
+        .find(|(f, _)| *f == Fault::UnlandableLoss)
+        .expect("in the table");
+    let events = logged_events(r);
+    let tick_of = |name: &str| {
+        events
+            .iter()
+            .find(|e| e["event"] == "fault" && e["fault"] == name)
+            .and_then(|e| e["tick"].as_u64())
+            .unwrap_or_else(|| panic!("no {name} in the log"))
+    };
+    let (loss, trip) = (tick_of("current_disagree"), tick_of("unlandable_loss"));
+    let delay_s = (trip - loss) as f64 * r.period_s;
+    println!(
+        "unlandable_loss: tripped {:.2} ms after the loss (deadline {:.2} ms)",
+        delay_s * 1e3,
+        spec.deadline_s * 1e3
+    );
+    assert!(delay_s > 0.0 && delay_s <= spec.deadline_s + 1e-9);
+    assert_eq!(r.loop_report.interlocks.reaction, Reaction::SafeOff);
+    let trip_event = events
+        .iter()
+        .find(|e| e["fault"] == "unlandable_loss")
+        .expect("the trip");
+    assert_eq!(
+        trip_event["magnet"], 1,
+        "corner 1 is the one left without a share"
+    );
+    let (safety, contacts) = r.sim.expect("the bench");
+    assert_eq!(contacts.rail_contacts, [0; 6]);
+    let closest_m = safety.min_gap_m();
+    println!(
+        "unlandable_loss: closest approach to the rail {:.2} mm",
+        closest_m * 1e3
+    );
+    assert!(closest_m > 0.009, "the corners never rose: {closest_m} m");
+    for i in [0, 1, 4, 5] {
+        let v = safety.touchdown_speed_m_s[i];
+        println!(
+            "unlandable_loss: magnet {} touched down at {v:.4} m/s",
+            i + 1
+        );
+        assert!(v < SAFE_OFF_TOUCHDOWN_MAX_M_S, "magnet {}: {v} m/s", i + 1);
+    }
 }
 
 #[test]

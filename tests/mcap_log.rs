@@ -107,6 +107,79 @@ fn the_log_has_one_sample_per_tick_in_order_with_schemas_and_the_files() {
 }
 
 #[test]
+fn an_estop_in_the_hold_is_logged_through_the_drop_and_the_coils_decay_to_rest() {
+    // The software e-stop 1.65 s into six-decentralized's hold: a safe-off at
+    // 10 mm with ~12 A in the coils. The log goes on past the trip tick
+    // until the bogie is on its skids with the currents decayed.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let r = common::run_in(dir.path(), "six-decentralized", |o| {
+        o.software_estop_after_s = Some(4.0);
+    });
+    let trip = r.loop_report.interlocks.first_fault_tick;
+    assert_eq!(r.first_fault(), maglevd::Fault::SoftwareEStop);
+    assert!(r.loop_report.rest.reached, "{:?}", r.loop_report.rest);
+    let bytes = std::fs::read(&r.log_path).expect("log");
+    let samples: Vec<_> = mcap::MessageStream::new(&bytes)
+        .expect("stream")
+        .map(|m| m.expect("message"))
+        .filter(|m| m.channel.topic == SAMPLE_TOPIC)
+        .map(|m| decode_cdr(&m.data).expect("a sample"))
+        .collect();
+    assert_eq!(
+        samples.len() as u64,
+        r.loop_report.ticks,
+        "every tick logged"
+    );
+    let at_trip = &samples[trip as usize];
+    let last = samples.last().expect("samples");
+    let after_s = (last.tick - trip) as f64 * r.period_s;
+    println!(
+        "e-stop at {:.4} s: gaps {:.2}-{:.2} mm, currents {:.1}-{:.1} A; the log ends {after_s:.3} s \
+         later at gaps {:.2}-{:.2} mm, currents below {:.2} A",
+        trip as f64 * r.period_s,
+        at_trip.gap_m.iter().fold(f64::INFINITY, |a, &b| a.min(b)) * 1e3,
+        at_trip.gap_m.iter().fold(0.0, |a: f64, &b| a.max(b)) * 1e3,
+        at_trip.current_a.iter().fold(f64::INFINITY, |a, &b| a.min(b)),
+        at_trip.current_a.iter().fold(0.0, |a: f64, &b| a.max(b)),
+        last.gap_m.iter().fold(f64::INFINITY, |a, &b| a.min(b)) * 1e3,
+        last.gap_m.iter().fold(0.0, |a: f64, &b| a.max(b)) * 1e3,
+        last.current_a.iter().fold(0.0, |a: f64, &b| a.max(b.abs())),
+    );
+    assert!(
+        at_trip.gap_m.iter().all(|g| (g - 0.010).abs() < 0.001),
+        "levitating at the trip"
+    );
+    assert!(
+        at_trip.current_a.iter().all(|c| *c > 8.0),
+        "coils carrying at the trip"
+    );
+    // The drop and the decay are in the log: every gap passes from the hold
+    // to the skids, every current from the hold's to zero, after the trip.
+    let after: Vec<_> = samples.iter().filter(|s| s.tick > trip).collect();
+    for i in 0..6 {
+        let first_on_skid = after.iter().position(|s| s.gap_m[i] > 0.0185);
+        let first_decayed = after.iter().position(|s| s.current_a[i].abs() < 0.5);
+        let (Some(k), Some(d)) = (first_on_skid, first_decayed) else {
+            panic!("magnet {}: the drop or the decay is not in the log", i + 1);
+        };
+        assert!(
+            k > 50 && d > 10,
+            "magnet {}: on the skid {k}, decayed {d} ticks after",
+            i + 1
+        );
+    }
+    assert!(
+        last.gap_m.iter().all(|g| (g - 0.019).abs() < 0.001),
+        "ends on the skids"
+    );
+    assert!(
+        last.current_a.iter().all(|c| c.abs() < 0.5),
+        "ends with the currents decayed"
+    );
+    assert!(last.stage == maglevd::StageKind::Done);
+}
+
+#[test]
 fn the_official_python_reader_decodes_the_samples() {
     let probe = std::process::Command::new("python3")
         .args(["-c", "import mcap, mcap_ros2"])

@@ -81,6 +81,11 @@ impl Actuator {
         self.flux_loop.is_some()
     }
 
+    /// The inner loop off: the current from the force law alone.
+    pub fn drop_flux_loop(&mut self) {
+        self.flux_loop = None;
+    }
+
     /// Starts the inner loop from rest at the measured flux.
     pub fn reset(&mut self, flux_wb: f64) {
         if let Some(pi) = &mut self.flux_loop {

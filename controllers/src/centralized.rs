@@ -29,7 +29,7 @@
 use nalgebra::DMatrix;
 
 use crate::actuator::Actuator;
-use crate::controller::{Controller, FrontEnd};
+use crate::controller::{Controller, FrontEnd, Loss};
 use crate::geometry::{Geometry, Mode};
 use crate::pid::Pid;
 use crate::types::{Commands, Measurements, Setpoints, LATERALS, MAGNETS};
@@ -53,6 +53,149 @@ pub struct Centralized {
     signed_inertia: [f64; 6],
     pids: [Pid; 6],
     actuators: [Actuator; MAGNETS],
+    /// How the bogie is carried on what is left when magnets are lost.
+    loss_plans: LossPlans,
+    /// The lost magnets (bits) and the magnets whose gap reading is lost.
+    lost: u8,
+    lost_gap_readings: u8,
+    /// Which controlled modes are still commanded.
+    mode_on: [bool; 6],
+}
+
+/// Sets of magnets, one bit each (bit i: magnet i, 0-based).
+const MASKS: usize = 1 << MAGNETS;
+
+/// The controller's configuration for every set of lost magnets, worked
+/// out at construction so that a loss in the loop is a copy.
+///
+/// Lost actuators (a dead coil or amplifier): T2's pseudo-inverse over the
+/// magnets left. Lateral and yaw are then left to the passive guidance of
+/// the magnets' reluctance (Eq. 2.21): their modal forces come from the
+/// stagger's small lateral share of each lift (`r_i`), and T2 without one
+/// magnet turns them into large opposing lifts. Twist is dropped too when
+/// the magnets left cannot command it with heave, roll and pitch (three
+/// of the four corners). Lost gap readings: T1 refitted without them, so
+/// the modes are estimated from the gaps that are still believed.
+struct LossPlans {
+    /// By lost actuators: T2's pseudo-inverse, and the modes it commands.
+    allocation: Box<[[[f64; 6]; MAGNETS]; MASKS]>,
+    mode_on: Box<[[bool; 6]; MASKS]>,
+    /// By lost gap readings: T1, and the modes it observes.
+    t1: Box<[[[f64; T1_INPUTS]; 6]; MASKS]>,
+    observed: Box<[[bool; 6]; MASKS]>,
+}
+
+/// Below this ratio of smallest to largest singular value a set of modes
+/// is taken as not commandable (or observable) by the magnets left.
+const MIN_SINGULAR_RATIO: f64 = 1e-6;
+
+/// Whether `m` (rows x columns) has full row rank, judged by its singular values.
+fn full_row_rank(m: &DMatrix<f64>) -> bool {
+    if m.nrows() == 0 || m.ncols() < m.nrows() {
+        return m.nrows() == 0;
+    }
+    let sv = m.clone().svd(false, false).singular_values;
+    let max = sv.max();
+    max > 0.0 && sv.min() / max > MIN_SINGULAR_RATIO
+}
+
+impl LossPlans {
+    /// `t2` over the active magnets (`active`, in order) for `modes`; `obs`
+    /// the measurements' sensitivities (T1's inverse) over the same.
+    fn new(
+        geometry: &Geometry,
+        t2: &DMatrix<f64>,
+        obs: &DMatrix<f64>,
+        modes: &[Mode],
+        active: &[usize],
+        intact_allocation: [[f64; 6]; MAGNETS],
+        intact_t1: [[f64; T1_INPUTS]; 6],
+    ) -> Self {
+        let n = modes.len();
+        let mut plans = Self {
+            allocation: Box::new([[[0.0; 6]; MAGNETS]; MASKS]),
+            mode_on: Box::new([[false; 6]; MASKS]),
+            t1: Box::new([[[0.0; T1_INPUTS]; 6]; MASKS]),
+            observed: Box::new([[false; 6]; MASKS]),
+        };
+        for mask in 0..MASKS {
+            let lost = |i: usize| mask & (1 << i) != 0;
+            if mask == 0 {
+                plans.allocation[0] = intact_allocation;
+                plans.t1[0] = intact_t1;
+                plans.mode_on[0][..n].fill(true);
+                plans.observed[0][..n].fill(true);
+                continue;
+            }
+            let left: Vec<usize> = (0..active.len()).filter(|&k| !lost(active[k])).collect();
+            // Actuators: the rigid lift modes only.
+            let keep: Vec<usize> = (0..n).filter(|&m| modes[m].is_rigid_lift_mode()).collect();
+            let rows = |keep: &[usize]| {
+                DMatrix::from_fn(keep.len(), left.len(), |r, c| t2[(keep[r], left[c])])
+            };
+            let sub = rows(&keep);
+            let carried = (full_row_rank(&sub) && geometry.shares_the_weight_without(mask as u8))
+                .then(|| sub.pseudo_inverse(1e-12).ok())
+                .flatten();
+            match carried {
+                Some(pinv) => {
+                    for (c, &k) in left.iter().enumerate() {
+                        for (r, &m) in keep.iter().enumerate() {
+                            plans.allocation[mask][active[k]][m] = pinv[(c, r)];
+                        }
+                    }
+                    for &m in &keep {
+                        plans.mode_on[mask][m] = true;
+                    }
+                }
+                // The magnets left cannot share the weight (three of the
+                // four corners): the daemon safes off on such a loss
+                // (`unlandable_loss`); the intact allocation without the
+                // lost magnets is only what this controller would do.
+                None => {
+                    plans.allocation[mask] = intact_allocation;
+                    for (i, row) in plans.allocation[mask].iter_mut().enumerate() {
+                        if lost(i) {
+                            *row = [0.0; 6];
+                        }
+                    }
+                    plans.mode_on[mask][..n].fill(true);
+                }
+            }
+            // Readings: the gaps left and both lasers, every controlled mode
+            // they still observe (the lasers always observe lateral and yaw).
+            let readings: Vec<usize> = left
+                .iter()
+                .copied()
+                .chain(active.len()..active.len() + LATERALS)
+                .collect();
+            let mut seen: Vec<usize> = (0..n).collect();
+            let obs_of = |seen: &[usize]| {
+                DMatrix::from_fn(readings.len(), seen.len(), |r, c| {
+                    obs[(readings[r], seen[c])]
+                })
+            };
+            if !full_row_rank(&obs_of(&seen).transpose()) {
+                seen.retain(|&m| modes[m] != Mode::Twist);
+            }
+            if let Ok(pinv) = obs_of(&seen).pseudo_inverse(1e-12) {
+                for &m in &seen {
+                    plans.observed[mask][m] = true;
+                }
+                for (r, &m) in seen.iter().enumerate() {
+                    for (c, &k) in readings.iter().enumerate() {
+                        let slot = if k < active.len() {
+                            active[k]
+                        } else {
+                            MAGNETS + k - active.len()
+                        };
+                        plans.t1[mask][m][slot] = pinv[(r, c)];
+                    }
+                }
+            }
+        }
+        plans
+    }
 }
 
 /// Copies a small nalgebra matrix into a fixed array, zero-padded.
@@ -79,7 +222,10 @@ impl Centralized {
     ) -> Result<Self, String> {
         let n = modes.len();
         let obs = geometry.observation(modes);
-        let t1_active = obs.pseudo_inverse(1e-12).map_err(|e| e.to_string())?;
+        let t1_active = obs
+            .clone()
+            .pseudo_inverse(1e-12)
+            .map_err(|e| e.to_string())?;
         // Spread T1's gap columns back onto the six magnet slots.
         let active: Vec<usize> = geometry.active_indices().collect();
         let mut t1 = [[0.0; T1_INPUTS]; 6];
@@ -91,13 +237,17 @@ impl Centralized {
                 row[MAGNETS + l] = t1_active[(m, active.len() + l)];
             }
         }
-        let pinv = t2.pseudo_inverse(1e-12).map_err(|e| e.to_string())?;
+        let pinv = t2
+            .clone()
+            .pseudo_inverse(1e-12)
+            .map_err(|e| e.to_string())?;
         let mut t2_pinv = [[0.0; 6]; MAGNETS];
         for (k, &i) in active.iter().enumerate() {
             for m in 0..n {
                 t2_pinv[i][m] = pinv[(k, m)];
             }
         }
+        let loss_plans = LossPlans::new(&geometry, &t2, &obs, modes, &active, t2_pinv, t1);
         let lasers = DMatrix::from_fn(LATERALS, 2, |l, c| {
             if c == 0 {
                 1.0
@@ -127,6 +277,10 @@ impl Centralized {
             signed_inertia,
             pids: pid_arr,
             actuators: [actuator; MAGNETS],
+            loss_plans,
+            lost: 0,
+            lost_gap_readings: 0,
+            mode_on: [true; 6],
         })
     }
 
@@ -195,6 +349,9 @@ impl Controller for Centralized {
         let g = &self.geometry;
         let mut modal_force = [0.0; 6];
         for k in 0..self.mode_count {
+            if !self.mode_on[k] {
+                continue;
+            }
             let accel = self.pids[k].step(measured[k], commanded[k]);
             modal_force[k] = self.signed_inertia[k] * accel;
             if self.modes[k] == Mode::Heave {
@@ -204,7 +361,7 @@ impl Controller for Centralized {
         let (lateral_m, yaw_rad) = self.lateral_and_yaw();
         let mut out = Commands::default();
         for i in 0..MAGNETS {
-            if !g.active[i] {
+            if !g.active[i] || self.lost & (1 << i) != 0 {
                 continue;
             }
             let mut force_n = 0.0;
@@ -227,7 +384,48 @@ impl Controller for Centralized {
     }
 
     fn has_flux_loop(&self) -> bool {
-        self.actuators[0].has_flux_loop()
+        (0..MAGNETS).any(|i| self.geometry.active[i] && self.actuators[i].has_flux_loop())
+    }
+
+    /// The magnets left carry the modes they can still command and the
+    /// gaps left observe ([`LossPlans`]); a new fit of the modes rebases
+    /// each PID on its estimate (no kick).
+    fn lose(&mut self, i: usize, loss: Loss) {
+        if i >= MAGNETS || !self.geometry.active[i] {
+            return;
+        }
+        let bit = 1u8 << i;
+        match loss {
+            Loss::FluxReading => {
+                self.actuators[i].drop_flux_loop();
+                return;
+            }
+            Loss::Actuator if self.lost & bit == 0 => {
+                self.lost |= bit;
+                self.t2_pinv = self.loss_plans.allocation[self.lost as usize];
+            }
+            Loss::GapReading if self.lost_gap_readings & bit == 0 => {
+                self.lost_gap_readings |= bit;
+                self.t1 = self.loss_plans.t1[self.lost_gap_readings as usize];
+                let mut measured = [0.0; 6];
+                self.measured_modes(&mut measured);
+                for k in 0..self.mode_count {
+                    self.pids[k].rebase(measured[k]);
+                }
+            }
+            _ => return,
+        }
+        let plans = &self.loss_plans;
+        for k in 0..self.mode_count {
+            self.mode_on[k] = plans.mode_on[self.lost as usize][k]
+                && plans.observed[self.lost_gap_readings as usize][k];
+        }
+    }
+
+    fn drop_flux_loop(&mut self) {
+        for a in &mut self.actuators {
+            a.drop_flux_loop();
+        }
     }
 
     fn visit_state(&mut self, f: &mut dyn FnMut(&mut f64)) {

@@ -18,9 +18,29 @@ pub trait Controller: Send {
     fn active(&self) -> [bool; MAGNETS];
     /// Whether the flux inner loop is on.
     fn has_flux_loop(&self) -> bool;
+    /// Part of magnet `i` (0-based) is lost for the rest of the run
+    /// ([`Loss`]); the controller goes on without it from the next step.
+    /// No allocation: what it needs is worked out at construction.
+    fn lose(&mut self, i: usize, loss: Loss);
+    /// The flux inner loop off for the rest of the run: each magnet's
+    /// current comes from the force law alone. No allocation.
+    fn drop_flux_loop(&mut self);
     /// Visits every state variable in a fixed order. The linear analysis
     /// uses it to linearize the very code that runs (`analysis`).
     fn visit_state(&mut self, f: &mut dyn FnMut(&mut f64));
+}
+
+/// What of a magnet a controller can no longer use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Loss {
+    /// Its coil or amplifier (dead, open, or de-energized by the
+    /// interlocks): its command is zero and the others carry its share.
+    Actuator,
+    /// Its gap reading (out of band, stuck or indicted): held at its last
+    /// value, and left out of any fit of the modes.
+    GapReading,
+    /// Its Hall reading: its flux inner loop, if any, is off.
+    FluxReading,
 }
 
 /// The filter chains of every measured signal the laws use.
@@ -58,10 +78,15 @@ impl FrontEnd {
     pub fn reset(&mut self, m: &Measurements) {
         for i in 0..MAGNETS {
             let phi = m.flux_density_t[i] * self.pole_area_m2;
-            let (g, p) = if m.magnet_valid[i] && m.gap_m[i].is_finite() {
-                (m.gap_m[i], if phi.is_finite() { phi } else { 0.0 })
+            let g = if m.gap_valid[i] && m.gap_m[i].is_finite() {
+                m.gap_m[i]
             } else {
-                (self.gap_m[i], self.flux_wb[i])
+                self.gap_m[i]
+            };
+            let p = if m.flux_valid[i] && phi.is_finite() {
+                phi
+            } else {
+                self.flux_wb[i]
             };
             self.gap[i].settle(g);
             self.flux[i].settle(p);
@@ -81,9 +106,9 @@ impl FrontEnd {
 
     pub fn step(&mut self, m: &Measurements) {
         for i in 0..MAGNETS {
-            self.gap_m[i] = self.gap[i].step(m.gap_m[i], m.magnet_valid[i]);
+            self.gap_m[i] = self.gap[i].step(m.gap_m[i], m.gap_valid[i]);
             self.flux_wb[i] =
-                self.flux[i].step(m.flux_density_t[i] * self.pole_area_m2, m.magnet_valid[i]);
+                self.flux[i].step(m.flux_density_t[i] * self.pole_area_m2, m.flux_valid[i]);
         }
         for l in 0..LATERALS {
             self.lateral_m[l] = self.lateral[l].step(m.lateral_m[l], m.lateral_valid[l]);

@@ -15,7 +15,7 @@
 //! that opens raises the lift, the dissertation's "positive feedback").
 
 use crate::actuator::Actuator;
-use crate::controller::{Controller, FrontEnd};
+use crate::controller::{Controller, FrontEnd, Loss};
 use crate::geometry::Geometry;
 use crate::pid::Pid;
 use crate::types::{Commands, Measurements, Setpoints, MAGNETS};
@@ -74,7 +74,34 @@ impl Controller for Decentralized {
     }
 
     fn has_flux_loop(&self) -> bool {
-        self.actuators[0].has_flux_loop()
+        (0..MAGNETS).any(|i| self.geometry.active[i] && self.actuators[i].has_flux_loop())
+    }
+
+    /// Each PID acts on its own magnet alone, so a lost magnet is only
+    /// switched off: its neighbours' gaps open under the extra load and
+    /// their integrators take it up (Sec. 4.6's independence of the loops).
+    /// The static shares stay as they were: stepping them to the shares of
+    /// the magnets left (least norm) on top of what the integrators have
+    /// already taken up in the trip's debounce lands the six-magnet files
+    /// softer but struck the rail with the flux loop and with three of the
+    /// four corners (measured, SAFETY.md "Losing a magnet").
+    /// A lost gap reading is held: the magnet's PID then lowers it with
+    /// the landing's setpoint. A lost Hall reading turns its flux loop off.
+    fn lose(&mut self, i: usize, loss: Loss) {
+        if i >= MAGNETS {
+            return;
+        }
+        match loss {
+            Loss::Actuator => self.geometry.active[i] = false,
+            Loss::GapReading => {}
+            Loss::FluxReading => self.actuators[i].drop_flux_loop(),
+        }
+    }
+
+    fn drop_flux_loop(&mut self) {
+        for a in &mut self.actuators {
+            a.drop_flux_loop();
+        }
     }
 
     fn visit_state(&mut self, f: &mut dyn FnMut(&mut f64)) {

@@ -48,11 +48,32 @@ pub struct GainFile {
     /// The flux inner loop; absent means none.
     #[serde(default)]
     pub flux_loop: Option<FluxLoopFile>,
-    /// The gain file (relative to this one) of a configuration on fewer of
-    /// these magnets that a controlled landing switches to when a magnet
-    /// outside it is lost (issue 5: six magnets to four); absent means none.
+    /// What the controller does when it loses a magnet (issue 21); a file
+    /// with a flux inner loop must say.
     #[serde(default)]
-    pub degraded: Option<PathBuf>,
+    pub magnet_loss: Option<MagnetLoss>,
+}
+
+/// The controller's reaction to a lost magnet (a dead coil or amplifier,
+/// or a gap reading no longer believed). The controller always lands on
+/// the magnets left, reconfigured (`Controller::lose_magnet`); a flux
+/// configuration also says whether its inner loop stays on for that
+/// landing. Proven over every magnet, stage and configuration by
+/// `tests/fault_campaign.rs` (SAFETY.md, "Losing a magnet").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MagnetLoss {
+    pub flux_loop: FluxOnLoss,
+}
+
+/// Whether the flux inner loop stays on after a magnet is lost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FluxOnLoss {
+    /// The landing on the magnets left keeps the flux loop.
+    Keep,
+    /// The landing drops it: currents from the force law alone.
+    Drop,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -232,56 +253,6 @@ impl GainFile {
         Ok(loaded)
     }
 
-    /// The degraded configuration this file names (`degraded`), loaded and
-    /// checked: its magnets a strict subset of these, the same stagger, no
-    /// degraded configuration of its own. `path` is this file's.
-    pub fn load_degraded(
-        &self,
-        path: &Path,
-        params: &BogieParams,
-    ) -> Result<Option<Loaded<Self>>, FileError> {
-        let Some(relative) = &self.degraded else {
-            return Ok(None);
-        };
-        let degraded_path = path.parent().unwrap_or(Path::new(".")).join(relative);
-        let shown = relative.display().to_string();
-        if !degraded_path.is_file() {
-            return Err(FileError::new(
-                path,
-                "degraded",
-                &shown,
-                format!("names no file (looked for {})", degraded_path.display()),
-            ));
-        }
-        let degraded = Self::load(&degraded_path, params)?;
-        let d = &degraded.value;
-        let mut c = Checker::new(path);
-        c.require(
-            d.magnets.iter().all(|i| self.magnets.contains(i))
-                && d.magnets.len() < self.magnets.len(),
-            "degraded",
-            &shown,
-            &format!(
-                "drives magnets {:?}: not a strict subset of this file's {:?}",
-                d.magnets, self.magnets
-            ),
-        );
-        c.require(
-            d.stagger == self.stagger,
-            "degraded",
-            &shown,
-            "is for a bogie with another stagger",
-        );
-        c.require(
-            d.degraded.is_none(),
-            "degraded",
-            &shown,
-            "names a degraded configuration of its own (one level only)",
-        );
-        c.finish()?;
-        Ok(Some(degraded))
-    }
-
     /// Loads one of the shipped configurations by name.
     pub fn shipped(name: &str, params: &BogieParams) -> Result<Self, FileError> {
         Self::load(&gain_file_path(name), params).map(|l| l.value)
@@ -332,6 +303,7 @@ impl GainFile {
             c.positive("flux_loop.kp_a_per_wb", f.kp_a_per_wb);
             c.non_negative("flux_loop.ki_a_per_wb_s", f.ki_a_per_wb_s);
         }
+
         match self.scheme {
             Scheme::Decentralized => {
                 c.require(
@@ -383,6 +355,31 @@ impl GainFile {
         // The checks that need the geometry.
         let geometry = Geometry::new(params, &self.magnets, self.stagger)
             .map_err(|why| FileError::new(file, "magnets", format!("{:?}", self.magnets), why))?;
+        // A landing after a lost magnet (where the others share the weight)
+        // must say what it does with the flux loop.
+        let lands_after_a_loss = geometry
+            .active_indices()
+            .any(|i| geometry.shares_the_weight_without(1 << i));
+        let mut c = Checker::new(file);
+        c.require(
+            self.flux_loop.is_none() || !lands_after_a_loss || self.magnet_loss.is_some(),
+            "magnet_loss.flux_loop",
+            "missing",
+            "a configuration with a flux loop that lands after losing a magnet must say whether \
+             it keeps the loop: [magnet_loss] flux_loop = \"keep\" or \"drop\" (SAFETY.md, \"Losing a magnet\")",
+        );
+        c.require(
+            self.magnet_loss.is_none() || (self.flux_loop.is_some() && lands_after_a_loss),
+            "magnet_loss",
+            "present",
+            if self.flux_loop.is_none() {
+                "this configuration has no flux loop to keep or drop"
+            } else {
+                "no lost magnet of this set lands (the others cannot share the weight: a safe-off, \
+                 unlandable_loss), so there is no landing to keep or drop the flux loop for"
+            },
+        );
+        c.finish()?;
         if let (Scheme::Centralized, Some(m)) = (self.scheme, &self.modes) {
             let modes: Vec<Mode> = m.listed().iter().map(|(m, _)| *m).collect();
             let magnet = MagnetModel::new(&params.magnet);
@@ -501,66 +498,23 @@ mod tests {
     }
 
     #[test]
-    fn six_magnet_files_name_their_four_magnet_kin_as_degraded() {
-        let p = params();
-        for name in CONFIGURATIONS.iter().filter(|n| n.starts_with("six")) {
-            let path = gain_file_path(name);
-            let g = GainFile::shipped(name, &p).unwrap();
-            let d = g
-                .load_degraded(&path, &p)
-                .unwrap()
-                .expect("a degraded configuration");
-            assert_eq!(d.value.magnets, vec![1, 2, 5, 6], "{name}");
-            assert_eq!(d.value.scheme, g.scheme, "{name}");
-            assert_eq!(d.value.flux_loop.is_some(), g.flux_loop.is_some(), "{name}");
-        }
-    }
-
-    #[test]
-    fn a_degraded_configuration_must_be_a_smaller_set_of_the_same_bogie() {
-        let p = params();
-        let dir = tempfile::tempdir().unwrap();
-        let write = |name: &str, text: String| {
-            let path = dir.path().join(name);
-            std::fs::write(&path, text).unwrap();
-            path
-        };
-        let four = shipped_text("four-decentralized");
-        let six = shipped_text("six-decentralized");
-        let refusal = |six_text: String| {
-            let path = write("six.toml", six_text);
-            let g = GainFile::load(&path, &p).unwrap().value;
-            g.load_degraded(&path, &p).unwrap_err().to_string()
-        };
-        let naming = |target: &str| {
-            six.replace(
-                "degraded = \"four-decentralized.toml\"",
-                &format!("degraded = \"{target}\""),
-            )
-        };
-        assert!(refusal(naming("none.toml")).contains("names no file"));
-        write(
-            "same.toml",
-            six.replace("degraded = \"four-decentralized.toml\"\n", ""),
+    fn a_flux_configuration_must_say_what_it_does_after_losing_a_magnet() {
+        let text = shipped_text("six-decentralized-flux");
+        let without: String = text.split("[magnet_loss]").next().unwrap().to_string();
+        assert_eq!(parse(&without).unwrap_err().field, "magnet_loss.flux_loop");
+        let stray = shipped_text("six-decentralized") + "\n[magnet_loss]\nflux_loop = \"keep\"\n";
+        assert_eq!(parse(&stray).unwrap_err().field, "magnet_loss");
+        let bad = text.replace("flux_loop = \"keep\"", "flux_loop = \"maybe\"");
+        assert!(parse(&bad).unwrap_err().field.starts_with("magnet_loss"));
+        // Four magnets: every loss is a safe-off, there is no landing to say it for.
+        let four =
+            shipped_text("four-decentralized-flux") + "\n[magnet_loss]\nflux_loop = \"keep\"\n";
+        let e = parse(&four).unwrap_err();
+        assert_eq!(e.field, "magnet_loss");
+        assert!(
+            e.to_string().contains("no lost magnet of this set lands"),
+            "{e}"
         );
-        assert!(refusal(naming("same.toml")).contains("not a strict subset"));
-        write(
-            "staggered.toml",
-            four.replace("stagger = false", "stagger = true"),
-        );
-        assert!(refusal(naming("staggered.toml")).contains("another stagger"));
-        write(
-            "nested.toml",
-            four.replace(
-                "stagger = false\n",
-                "stagger = false\ndegraded = \"x.toml\"\n",
-            ),
-        );
-        assert!(refusal(naming("nested.toml")).contains("one level only"));
-        write("four.toml", four);
-        let ok = write("ok.toml", naming("four.toml"));
-        let g = GainFile::load(&ok, &p).unwrap().value;
-        assert!(g.load_degraded(&ok, &p).unwrap().is_some());
     }
 
     #[test]

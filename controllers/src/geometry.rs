@@ -57,7 +57,19 @@ impl Mode {
     pub fn is_lift_mode(self) -> bool {
         !matches!(self, Mode::Lateral | Mode::Yaw)
     }
+
+    /// Heave, roll and pitch: the lift modes of the rigid body, the ones
+    /// the magnets must command to carry it (twist is a flexible mode with
+    /// a stiffness of its own).
+    pub fn is_rigid_lift_mode(self) -> bool {
+        matches!(self, Mode::Heave | Mode::Roll | Mode::Pitch)
+    }
 }
+
+/// The least share of the weight (as a fraction of an even share) each
+/// magnet left after a loss must carry for the others to land the bogie
+/// level ([`Geometry::shares_the_weight_without`]).
+pub const MIN_SHARE_OF_EVEN: f64 = 0.25;
 
 /// Where the magnets are and what they carry.
 #[derive(Debug, Clone, PartialEq)]
@@ -156,29 +168,75 @@ impl Geometry {
                 v.inertia_kg_m2.zz,
             ],
         };
-        // Static equilibrium of the rigid body (Sec. 4.6.4): the least-norm
-        // lift forces with sum f = m g and no roll or pitch torque.
+        g.mass_share_kg = g.static_shares_kg(0)?;
+        if let Some(i) = (0..MAGNETS).find(|&i| g.active[i] && g.mass_share_kg[i] <= 0.0) {
+            return Err(format!("magnet {} would have to push, not pull", i + 1));
+        }
+        Ok(g)
+    }
+
+    /// Static equilibrium of the rigid body (Sec. 4.6.4) on the active
+    /// magnets but those of `lost` (bit i: magnet i): the least-norm lift
+    /// forces with sum f = m g and no roll or pitch torque, as the mass
+    /// each magnet carries (kg; zero for the others).
+    pub fn static_shares_kg(&self, lost: u8) -> Result<[f64; MAGNETS], String> {
+        let idx: Vec<usize> = self
+            .active_indices()
+            .filter(|&i| lost & (1 << i) == 0)
+            .collect();
+        if idx.len() < 3 {
+            return Err(format!(
+                "{} magnets cannot carry a rigid body in heave, roll and pitch",
+                idx.len()
+            ));
+        }
         let rigid = [Mode::Heave, Mode::Roll, Mode::Pitch];
-        let rows = g.lift_rows(&rigid);
-        let rhs = DMatrix::from_column_slice(3, 1, &[v.mass_kg * v.gravity_m_s2, 0.0, 0.0]);
+        let rows = DMatrix::from_fn(3, idx.len(), |r, c| self.gap_sensitivity(rigid[r], idx[c]));
+        let weight_n = self.mass_kg * self.gravity_m_s2;
+        let rhs = DMatrix::from_column_slice(3, 1, &[weight_n, 0.0, 0.0]);
         let f = rows
             .clone()
             .pseudo_inverse(1e-12)
             .map_err(|e| e.to_string())?
             * &rhs;
         if (&rows * &f - &rhs).norm() > 1e-6 * rhs.norm() {
-            return Err(
-                "the active magnets cannot carry the bogie without roll or pitch torque".into(),
-            );
+            return Err("the magnets cannot carry the bogie without roll or pitch torque".into());
         }
-        let idx: Vec<usize> = g.active_indices().collect();
+        let mut shares = [0.0; MAGNETS];
         for (k, &i) in idx.iter().enumerate() {
-            g.mass_share_kg[i] = f[k] / v.gravity_m_s2;
-            if g.mass_share_kg[i] <= 0.0 {
-                return Err(format!("magnet {} would have to push, not pull", i + 1));
-            }
+            shares[i] = f[k] / self.gravity_m_s2;
         }
-        Ok(g)
+        Ok(shares)
+    }
+
+    /// Of the active magnets but those of `lost`, the one with the
+    /// smallest static share of the weight ([`Geometry::static_shares_kg`])
+    /// and that share as a fraction of an even one; a share of 0 where
+    /// they cannot balance the bogie at all.
+    pub fn smallest_share_without(&self, lost: u8) -> (usize, f64) {
+        let left: Vec<usize> = self
+            .active_indices()
+            .filter(|&i| lost & (1 << i) == 0)
+            .collect();
+        let Ok(shares) = self.static_shares_kg(lost) else {
+            return (left.first().copied().unwrap_or(0), 0.0);
+        };
+        let even_kg = self.mass_kg / left.len().max(1) as f64;
+        left.iter()
+            .map(|&i| (i, shares[i] / even_kg))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or((0, 0.0))
+    }
+
+    /// Whether the active magnets but those of `lost` can carry the bogie
+    /// level, each pulling at least [`MIN_SHARE_OF_EVEN`] of an even share
+    /// of the weight. A magnet can only pull: one whose share is near nil
+    /// cannot hold its corner down, and the bogie pivots about the others
+    /// and lifts that corner towards the rail (three of the four corners:
+    /// the centre of mass lies on the diagonal of the two beside the lost
+    /// one, and the far corner's share is nil).
+    pub fn shares_the_weight_without(&self, lost: u8) -> bool {
+        self.smallest_share_without(lost).1 >= MIN_SHARE_OF_EVEN
     }
 
     pub fn active_indices(&self) -> impl Iterator<Item = usize> + '_ {
@@ -218,14 +276,6 @@ impl Geometry {
     pub fn lateral_per_lift(&self, magnet: &MagnetModel, gap_m: f64, i: usize) -> f64 {
         let s = self.stagger_m[i];
         -magnet.epsilon(gap_m, s) / magnet.rho(gap_m, s)
-    }
-
-    /// Rows of T2 for the lift modes over the active magnets.
-    fn lift_rows(&self, modes: &[Mode]) -> DMatrix<f64> {
-        let idx: Vec<usize> = self.active_indices().collect();
-        DMatrix::from_fn(modes.len(), idx.len(), |r, c| {
-            self.gap_sensitivity(modes[r], idx[c])
-        })
     }
 
     /// T2 (Eq. 4.28-4.29) over the active magnets: row `m` maps the lift
@@ -303,6 +353,33 @@ mod tests {
         let four = Geometry::new(&p, &[1, 2, 5, 6], false).unwrap();
         assert_eq!(four.mass_share_kg[2], 0.0);
         assert!((four.mass_share_kg[0] - p.vehicle.mass_kg / 4.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn five_of_six_magnets_share_the_weight_and_three_of_four_corners_cannot() {
+        let p = params();
+        let six = Geometry::new(&p, &[1, 2, 3, 4, 5, 6], false).unwrap();
+        for lost in 0..6 {
+            let (_, share) = six.smallest_share_without(1 << lost);
+            assert!(
+                share >= MIN_SHARE_OF_EVEN,
+                "magnet {} lost: {share}",
+                lost + 1
+            );
+            assert!(six.shares_the_weight_without(1 << lost));
+        }
+        // Losing corner 1 puts the centre of mass on the 2-5 diagonal: the
+        // far corner, 6, carries nothing.
+        let four = Geometry::new(&p, &[1, 2, 5, 6], false).unwrap();
+        let (far, share) = four.smallest_share_without(1);
+        assert_eq!(far, 5);
+        assert!(share.abs() < 1e-9, "{share}");
+        for lost in [0, 1, 4, 5] {
+            assert!(!four.shares_the_weight_without(1 << lost));
+        }
+        // Fewer than three magnets carry nothing, and say so rather than panic.
+        assert!(six.static_shares_kg(0b11_1101).is_err());
+        assert_eq!(six.smallest_share_without(0b11_1111).1, 0.0);
     }
 
     #[test]

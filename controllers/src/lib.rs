@@ -18,7 +18,7 @@ pub mod linear;
 pub mod pid;
 pub mod types;
 
-pub use controller::Controller;
+pub use controller::{Controller, Loss};
 pub use gains::{build_controller, gain_file_path, GainFile, Scheme, CONFIGURATIONS};
 pub use geometry::{stagger_offsets_m, Geometry, Mode};
 pub use types::{Commands, Measurements, Setpoints, LATERALS, MAGNETS};

@@ -94,6 +94,15 @@ impl Pid {
         output
     }
 
+    /// Takes `measurement` as the last one seen and moves the reference by
+    /// the same step, so that a change in how the measurement is formed
+    /// (a sensor left out of a fit) is neither a derivative kick nor an
+    /// error step; the integrator keeps what it holds.
+    pub fn rebase(&mut self, measurement: f64) {
+        self.reference += measurement - self.last_measurement;
+        self.last_measurement = measurement;
+    }
+
     /// The reference the loop is following now (after the rate limit).
     pub fn effective_reference(&self) -> f64 {
         self.reference

@@ -21,10 +21,11 @@ pub struct Measurements {
     pub accel_m_s2: [f64; MAGNETS],
     /// Amplifier current monitors (A); monitored, not used by the control laws.
     pub current_a: [f64; MAGNETS],
-    /// Whether each magnet's gap and Hall readings are valid this tick.
-    /// An invalid reading is not fed to the filters: the last valid filtered
-    /// value is held (the interlocks decide whether to land).
-    pub magnet_valid: [bool; MAGNETS],
+    /// Whether each magnet's gap reading, and its Hall reading, are valid
+    /// this tick. An invalid reading is not fed to its filter: the last
+    /// valid filtered value is held (the interlocks decide whether to land).
+    pub gap_valid: [bool; MAGNETS],
+    pub flux_valid: [bool; MAGNETS],
     /// Whether each lateral laser's reading is valid this tick.
     pub lateral_valid: [bool; LATERALS],
 }
@@ -38,7 +39,8 @@ impl Measurements {
             flux_density_t,
             accel_m_s2: [0.0; MAGNETS],
             current_a: [0.0; MAGNETS],
-            magnet_valid: [true; MAGNETS],
+            gap_valid: [true; MAGNETS],
+            flux_valid: [true; MAGNETS],
             lateral_valid: [true; LATERALS],
         }
     }

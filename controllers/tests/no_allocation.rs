@@ -39,7 +39,8 @@ fn no_configuration_allocates_in_step() {
         let before = ALLOCATIONS.load(Ordering::SeqCst);
         for k in 0..1000 {
             m.gap_m[k % 6] = 0.0185;
-            m.magnet_valid[3] = k % 7 != 0;
+            m.gap_valid[3] = k % 7 != 0;
+            m.flux_valid[2] = k % 5 != 0;
             std::hint::black_box(c.step(&m, &sp));
         }
         assert_eq!(

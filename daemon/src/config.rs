@@ -98,6 +98,11 @@ pub struct InterlocksConfig {
     /// is at least this (A): below it B is a few Hall noise steps and the
     /// gap from Eq. 2.55 means nothing.
     pub gap_flux_min_current_a: f64,
+    /// The longest the loop may go without a control update (a scan read
+    /// and the outputs written), as a fraction of the open-loop heave
+    /// pole's e-folding time (`rt::heave_e_folding_s`, SAFETY.md): beyond
+    /// it `daq_error` trips; within it a failed read is retried.
+    pub control_free_fraction: f64,
     pub gap_below_min_safe: InterlockSpec,
     pub gap_above_max_safe: InterlockSpec,
     pub lateral_limit: InterlockSpec,
@@ -115,6 +120,9 @@ pub struct InterlocksConfig {
     /// A gap against what the other gaps' modes predict (six magnets only;
     /// judged while levitating, at `gap_flux_min_current_a` or more).
     pub gap_mode_residual: InterlockSpec,
+    /// A lost magnet leaving magnets that cannot share the weight, each at
+    /// least `limit` of an even share (`Geometry::MIN_SHARE_OF_EVEN`).
+    pub unlandable_loss: InterlockSpec,
     pub wakeup_latency: InterlockSpec,
     pub logger_failure: InterlockSpec,
 }
@@ -126,6 +134,7 @@ impl Default for InterlocksConfig {
             heartbeat_watchdog_s: 0.005,
             coil_thermal_time_constant_s: 60.0,
             gap_flux_min_current_a: 5.0,
+            control_free_fraction: 0.2,
             gap_below_min_safe: InterlockSpec::new(None, 0.0, Land, 0.0002),
             gap_above_max_safe: InterlockSpec::new(None, 0.0, Land, 0.0002),
             lateral_limit: InterlockSpec::new(Some(0.005), 0.001, Land, 0.0012),
@@ -136,11 +145,12 @@ impl Default for InterlocksConfig {
             software_estop: InterlockSpec::new(None, 0.0, SafeOff, 0.0002),
             sensor_invalid: InterlockSpec::new(None, 0.0, Land, 0.0002),
             sensor_stuck: InterlockSpec::new(Some(0.05), 0.0, Land, 0.0502),
-            daq_error: InterlockSpec::new(None, 0.0, SafeOff, 0.0002),
+            daq_error: InterlockSpec::new(None, 0.0, SafeOff, 0.0049),
             coil_thermal: InterlockSpec::new(None, 0.0, Land, 0.0002),
             flux_over_limit: InterlockSpec::new(Some(0.9), 0.0, Land, 0.0002),
             gap_flux_disagree: InterlockSpec::new(Some(0.002), 0.01, Land, 0.02),
             gap_mode_residual: InterlockSpec::new(Some(0.001), 0.005, Land, 0.015),
+            unlandable_loss: InterlockSpec::new(Some(0.25), 0.0, SafeOff, 0.0002),
             wakeup_latency: InterlockSpec::new(Some(0.002), 0.0, Warn, 0.0002),
             logger_failure: InterlockSpec::new(None, 0.0, Land, 1.64),
         }
@@ -149,7 +159,7 @@ impl Default for InterlocksConfig {
 
 impl InterlocksConfig {
     /// Every entry with its fault, in table order.
-    pub fn entries(&self) -> [(Fault, &InterlockSpec); 17] {
+    pub fn entries(&self) -> [(Fault, &InterlockSpec); 18] {
         [
             (Fault::GapBelowMinSafe, &self.gap_below_min_safe),
             (Fault::GapAboveMaxSafe, &self.gap_above_max_safe),
@@ -166,6 +176,7 @@ impl InterlocksConfig {
             (Fault::FluxOverLimit, &self.flux_over_limit),
             (Fault::GapFluxDisagree, &self.gap_flux_disagree),
             (Fault::GapModeResidual, &self.gap_mode_residual),
+            (Fault::UnlandableLoss, &self.unlandable_loss),
             (Fault::WakeupLatency, &self.wakeup_latency),
             (Fault::LoggerFailure, &self.logger_failure),
         ]
@@ -186,6 +197,11 @@ pub struct LoopConfig {
     pub command_ring: usize,
     /// More consecutive overruns than this trip a controlled landing.
     pub max_consecutive_overruns: u32,
+    /// After the procedure ends, the loop keeps recording with the outputs
+    /// safe until the bogie has been at rest for `rest_settle_s` (s), for
+    /// `rest_timeout_s` at most (`rt::RestWatch`).
+    pub rest_settle_s: f64,
+    pub rest_timeout_s: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
@@ -223,6 +239,8 @@ impl Default for LoopConfig {
             event_ring: 1024,
             command_ring: 64,
             max_consecutive_overruns: 10,
+            rest_settle_s: 0.1,
+            rest_timeout_s: 3.0,
         }
     }
 }
@@ -344,6 +362,25 @@ impl Config {
         ] {
             c.require(v >= 16, field, v, "must hold at least 16 entries");
         }
+        c.require(
+            l.rest_settle_s.is_finite() && (0.0..=1.0).contains(&l.rest_settle_s),
+            "loop.rest_settle_s",
+            l.rest_settle_s,
+            "must be between 0 and 1 s",
+        );
+        c.require(
+            l.rest_timeout_s.is_finite() && (0.5..=30.0).contains(&l.rest_timeout_s),
+            "loop.rest_timeout_s",
+            l.rest_timeout_s,
+            "must be between 0.5 and 30 s (a drop onto the skids takes about 0.1 s)",
+        );
+        let f = self.interlocks.control_free_fraction;
+        c.require(
+            f.is_finite() && f > 0.0 && f <= 1.0,
+            "interlocks.control_free_fraction",
+            f,
+            "must be above 0 and at most 1 (of the heave pole's e-folding time, ~23 ms)",
+        );
         if let Some(p) = self.realtime.sched_fifo_priority {
             c.require(
                 (1..=99).contains(&p),
@@ -404,6 +441,12 @@ impl Config {
             "interlocks.gap_flux_min_current_a",
             il.gap_flux_min_current_a,
             "must be above zero (at zero current Eq. 2.55 gives no gap)",
+        );
+        c.require(
+            il.unlandable_loss.limit.is_none_or(|v| v <= 1.0),
+            "interlocks.unlandable_loss.limit",
+            il.unlandable_loss.limit.unwrap_or(0.0),
+            "is a fraction of an even share of the weight: at most 1",
         );
         for (f, spec) in il.entries() {
             let field = |x: &str| format!("interlocks.{}.{x}", f.name());

@@ -106,10 +106,15 @@ pub enum Fault {
     /// gaps predict through the gap modes (leave-one-out least squares,
     /// `rt::GapModeResidual`) by more than the limit.
     GapModeResidual = 22,
+    /// A magnet was lost and the magnets left cannot carry the bogie
+    /// level, each pulling at least the limit's fraction of an even share
+    /// (`Geometry::shares_the_weight_without`): a landing on them would
+    /// pivot the bogie and lift a corner towards the rail.
+    UnlandableLoss = 23,
 }
 
 impl Fault {
-    pub const ALL: [Fault; 22] = [
+    pub const ALL: [Fault; 23] = [
         Fault::GapBelowMinSafe,
         Fault::GapAboveMaxSafe,
         Fault::SensorInvalid,
@@ -132,10 +137,11 @@ impl Fault {
         Fault::WakeupLatency,
         Fault::LoggerFailure,
         Fault::GapModeResidual,
+        Fault::UnlandableLoss,
     ];
 
     /// One slot per discriminant (`Fault as usize`), for the loop's tables.
-    pub const SLOTS: usize = 23;
+    pub const SLOTS: usize = 24;
 
     pub fn name(self) -> &'static str {
         match self {
@@ -162,6 +168,7 @@ impl Fault {
             Self::WakeupLatency => "wakeup_latency",
             Self::LoggerFailure => "logger_failure",
             Self::GapModeResidual => "gap_mode_residual",
+            Self::UnlandableLoss => "unlandable_loss",
         }
     }
 
@@ -190,7 +197,8 @@ impl Fault {
             | Self::SoftwareEStop
             | Self::AmplifierFault
             | Self::DaqError
-            | Self::CoilOverCurrent => Reaction::SafeOff,
+            | Self::CoilOverCurrent
+            | Self::UnlandableLoss => Reaction::SafeOff,
         }
     }
 

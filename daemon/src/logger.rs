@@ -484,15 +484,22 @@ pub fn event_json(e: &Event, period_ns: u64) -> Value {
             EventKind::Reaction { reaction } => {
                 o.insert("reaction".into(), reaction.name().into());
             }
-            EventKind::Finished { succeeded } => {
+            EventKind::Finished { succeeded, at_rest } => {
                 o.insert("succeeded".into(), succeeded.into());
+                o.insert("at_rest".into(), at_rest.into());
             }
-            EventKind::ControllerDegraded { magnets } => {
+            EventKind::MagnetLost {
+                magnet,
+                driven,
+                flux_loop,
+            } => {
                 let ids: Vec<u8> = (0..8u8)
-                    .filter(|i| magnets & (1 << i) != 0)
+                    .filter(|i| driven & (1 << i) != 0)
                     .map(|i| i + 1)
                     .collect();
-                o.insert("magnets".into(), ids.into());
+                o.insert("magnet".into(), magnet.into());
+                o.insert("driven".into(), ids.into());
+                o.insert("flux_loop".into(), flux_loop.into());
             }
             EventKind::AbortRequested | EventKind::TestInputStarted => {}
         }

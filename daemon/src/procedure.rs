@@ -277,9 +277,6 @@ pub struct Procedure {
     pub name: String,
     pub file: Loaded<ProcedureFile>,
     pub gains: Loaded<GainFile>,
-    /// The degraded configuration the gain file names, for a controlled
-    /// landing after a magnet outside it is lost (`GainFile::degraded`).
-    pub degraded: Option<Loaded<GainFile>>,
 }
 
 impl Procedure {
@@ -303,18 +300,12 @@ impl Procedure {
             ));
         }
         let gains = GainFile::load(&gains_path, params)?;
-        let degraded = gains.value.load_degraded(&gains_path, params)?;
         file.value.validate(path, params, &gains.value, simulated)?;
         let name = path
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
-        Ok(Self {
-            name,
-            file,
-            gains,
-            degraded,
-        })
+        Ok(Self { name, file, gains })
     }
 
     /// The lift's ramp.

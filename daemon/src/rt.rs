@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use maglev_calibration::{BogieParams, MagnetModel};
-use maglev_controllers::{Controller, Geometry, Measurements, Mode, Setpoints};
+use maglev_controllers::{Controller, Geometry, Loss, Measurements, Mode, Setpoints};
 use maglev_drivers::{Daq, InputScan, OutputFrame, SensorModels, SignalIndex};
 use rtrb::{Consumer, Producer};
 
@@ -85,10 +85,39 @@ pub struct InterlockLimits {
     pub coil_resistance_ohm: f64,
     pub inductance_fast_h: f64,
     pub inductance_slow_h: f64,
+    /// The longest the loop may go without a control update (a tick whose
+    /// scan was read and whose outputs were written) before `daq_error`
+    /// trips: `interlocks.control_free_fraction` of the heave pole's
+    /// e-folding time ([`heave_e_folding_s`], SAFETY.md).
+    pub control_free_budget_ns: u64,
+    /// `unlandable_loss`: the least share of the weight, as a fraction of
+    /// an even one, each magnet left after a loss must carry.
+    pub min_share_of_even: f64,
+}
+
+/// The open-loop heave pole's e-folding time at the operating gap (s):
+/// `sqrt(m_i / k_i)` for a magnet carrying an even share `m_i` of the
+/// bogie at `gap.nominal_m`, with `k_i = -dF/dz` its negative spring
+/// (Eq. 2.12, `MagnetModel::lift_gradients`) at the equilibrium current.
+/// For an ideal magnet (F ~ (I/z)^2) this is `sqrt(z0 / 2g)`: 22.6 ms at
+/// 10 mm; the fringing term of Eq. 2.20 makes it 23.2 ms.
+pub fn heave_e_folding_s(params: &BogieParams, magnets: usize) -> f64 {
+    let model = MagnetModel::new(&params.magnet);
+    let share_kg = params.vehicle.mass_kg / magnets.max(1) as f64;
+    let z0 = params.gap.nominal_m;
+    let current_a = model.equilibrium_current_a(share_kg * params.vehicle.gravity_m_s2, z0);
+    let spring_n_per_m = -model.lift_gradients(current_a, z0, 0.0).dforce_dgap_n_per_m;
+    (share_kg / spring_n_per_m).sqrt()
 }
 
 impl InterlockLimits {
-    pub fn new(c: &crate::config::InterlocksConfig, params: &BogieParams, dt_s: f64) -> Self {
+    /// `magnets`: how many the configuration drives (the heave pole's share).
+    pub fn new(
+        c: &crate::config::InterlocksConfig,
+        params: &BogieParams,
+        magnets: usize,
+        dt_s: f64,
+    ) -> Self {
         let mut reactions = Interlocks::default().reactions;
         let mut debounce_ticks = [0u32; Fault::SLOTS];
         for (f, spec) in c.entries() {
@@ -124,6 +153,14 @@ impl InterlockLimits {
                 / params.gap.resting_m,
             inductance_slow_h: params.magnet.coil_inductance_h * params.gap.nominal_m
                 / params.gap.min_safe_m,
+            min_share_of_even: or(
+                c.unlandable_loss.limit,
+                maglev_controllers::geometry::MIN_SHARE_OF_EVEN,
+            ),
+            control_free_budget_ns: (c.control_free_fraction
+                * heave_e_folding_s(params, magnets)
+                * 1e9)
+                .round() as u64,
         }
     }
 
@@ -163,6 +200,43 @@ impl InterlockLimits {
         } else {
             next
         }
+    }
+}
+
+/// Each coil's current as the current loop's model expects it from the
+/// commands the amplifier was given, with the coil's inductance at its
+/// smallest and its largest ([`InterlockLimits::expected_current`]): a
+/// healthy monitor stays between the two, slew at the bus included.
+#[derive(Debug, Clone, Copy, Default)]
+struct CurrentModel {
+    fast_a: [f64; MAGNETS],
+    slow_a: [f64; MAGNETS],
+}
+
+impl CurrentModel {
+    /// One tick of magnet `i`'s models under `command_a` (clamped to what
+    /// the amplifier can be commanded); returns that command.
+    #[inline]
+    fn advance(&mut self, i: usize, command_a: f64, limits: &InterlockLimits, dt: f64) -> f64 {
+        let want = command_a.clamp(-limits.command_full_scale_a, limits.command_full_scale_a);
+        let (fast_h, slow_h) = (limits.inductance_fast_h, limits.inductance_slow_h);
+        self.fast_a[i] = limits.expected_current(self.fast_a[i], want, fast_h, dt);
+        self.slow_a[i] = limits.expected_current(self.slow_a[i], want, slow_h, dt);
+        want
+    }
+
+    /// The band a healthy monitor of magnet `i` stays in, `margin_a` wider.
+    #[inline]
+    fn band(&self, i: usize, margin_a: f64) -> (f64, f64) {
+        let (f, s) = (self.fast_a[i], self.slow_a[i]);
+        (f.min(s) - margin_a, f.max(s) + margin_a)
+    }
+
+    /// Both models at the measured current (the amplifiers disabled).
+    #[inline]
+    fn settle(&mut self, i: usize, current_a: f64) {
+        self.fast_a[i] = current_a;
+        self.slow_a[i] = current_a;
     }
 }
 
@@ -296,7 +370,7 @@ impl Estimator {
     #[inline]
     pub fn update(&mut self, m: &Measurements) {
         for i in 0..MAGNETS {
-            if m.magnet_valid[i] && m.gap_m[i].is_finite() {
+            if m.gap_valid[i] && m.gap_m[i].is_finite() {
                 self.inputs[i] = m.gap_m[i];
             }
         }
@@ -648,16 +722,90 @@ impl Plan {
     }
 }
 
+/// When the bogie is at rest after a run: every believed gap reading of an
+/// active magnet within `tolerance_m` of the resting gap and every monitor
+/// in its band within `current_below_a` of zero, for `settle_s`. A gap
+/// reading is not believed when it is out of band, stuck
+/// (`sensor_stuck`) or indicted (`Fault::distrusts_gap_sensor`). The loop
+/// records until then, or for `timeout_s` at most (reported, with the
+/// reading that was not at rest).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RestWatch {
+    pub tolerance_m: f64,
+    pub current_below_a: f64,
+    pub settle_s: f64,
+    pub timeout_s: f64,
+}
+
+impl RestWatch {
+    /// The first reading that is not at rest on this tick, if any.
+    /// `believed_gap[i]`: whether magnet i's gap reading counts.
+    #[inline]
+    pub fn blocker(
+        &self,
+        m: &Measurements,
+        believed_gap: &[bool; MAGNETS],
+        resting_m: f64,
+    ) -> Option<RestBlocker> {
+        (0..MAGNETS).find_map(|i| {
+            let (g, c) = (m.gap_m[i], m.current_a[i]);
+            let magnet = (i + 1) as u8;
+            if believed_gap[i] && g.is_finite() && (g - resting_m).abs() > self.tolerance_m {
+                Some(RestBlocker {
+                    magnet,
+                    gap: true,
+                    value: g,
+                })
+            } else if c.abs() > self.current_below_a {
+                Some(RestBlocker {
+                    magnet,
+                    gap: false,
+                    value: c,
+                })
+            } else {
+                None
+            }
+        })
+    }
+}
+
+/// A reading that kept the bogie from being judged at rest on the last
+/// tick: a believed gap reading off the resting gap, or a current monitor
+/// above `current_below_a` with the amplifiers disabled.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RestBlocker {
+    /// 1-based.
+    pub magnet: u8,
+    pub gap: bool,
+    /// The reading (m or A).
+    pub value: f64,
+}
+
+/// How the recording to rest ended.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RestReport {
+    /// The bogie was at rest (for the settle time) when the loop ended.
+    pub reached: bool,
+    /// Otherwise what the loop saw last that was not at rest.
+    pub blocker: Option<RestBlocker>,
+    /// From the procedure's end to the loop's end (s).
+    pub recorded_s: f64,
+}
+
 /// Everything the loop needs, built before it starts.
 pub struct LoopSetup {
     pub plan: Plan,
     pub models: SensorModels,
     pub index: SignalIndex,
     pub controller: Box<dyn Controller>,
-    /// The configuration on fewer magnets a controlled landing switches to
-    /// once a magnet outside it is lost (`GainFile::degraded`), built
-    /// before the loop starts; the switch is a swap and a reset.
-    pub degraded: Option<Box<dyn Controller>>,
+    /// Whether a lost magnet also turns the controller's flux inner loop
+    /// off for the landing on the others (`GainFile::magnet_loss`).
+    pub drop_flux_loop_on_loss: bool,
+    /// By set of lost magnets (bit i: magnet i): the magnet left with the
+    /// smallest share of the weight (1-based) and that share as a fraction
+    /// of an even one (`Geometry::smallest_share_without`), for
+    /// `unlandable_loss`.
+    pub smallest_share_after_loss: [(u8, f64); 64],
     pub active: [bool; MAGNETS],
     pub estimator: Estimator,
     pub timing: Timing,
@@ -673,6 +821,9 @@ pub struct LoopSetup {
     pub software_estop_at_tick: Option<u64>,
     /// Give up after this many ticks whatever the stage (a backstop).
     pub max_ticks: u64,
+    /// After the procedure ends (landed, or after a trip), how the loop
+    /// keeps recording with the outputs safe until the bogie is at rest.
+    pub rest: RestWatch,
     pub realtime: RealtimeConfig,
 }
 
@@ -724,6 +875,10 @@ pub struct LoopReport {
     pub final_current_a: [f64; MAGNETS],
     /// When the hold actually began (s), for the disturbance schedule.
     pub hold_started_s: Option<f64>,
+    /// The recording to rest after the procedure's end.
+    pub rest: RestReport,
+    /// Ticks whose scan could not be read (DAQ errors; logged as dropouts).
+    pub unread_scans: u64,
     pub realtime_warnings: Vec<String>,
     pub wall_s: f64,
 }
@@ -752,6 +907,7 @@ struct Sequencer {
 }
 
 /// What the sequencer wants this tick.
+#[derive(Debug, Clone, Copy)]
 struct StageOutput {
     enable: bool,
     controller_on: bool,
@@ -1017,8 +1173,8 @@ impl Sequencer {
             StageKind::Preflight => {
                 self.sp = Setpoints::common_gap(plan.resting_m);
                 let p = &f.preflight;
-                let gap = worst(active, &m.magnet_valid, |i| m.gap_m[i] - plan.resting_m);
-                let hall = worst(active, &m.magnet_valid, |i| m.flux_density_t[i]);
+                let gap = worst(active, &m.gap_valid, |i| m.gap_m[i] - plan.resting_m);
+                let hall = worst(active, &m.flux_valid, |i| m.flux_density_t[i]);
                 let lat = worst(
                     &[true, true, false, false, false, false],
                     &[
@@ -1096,7 +1252,7 @@ impl Sequencer {
                 let l = &f.lift;
                 self.sp = Setpoints::common_gap(plan.lift.at(t));
                 if t + 1e-9 >= l.duration_s {
-                    let err = worst(active, &m.magnet_valid, |i| m.gap_m[i] - plan.nominal_m);
+                    let err = worst(active, &m.gap_valid, |i| m.gap_m[i] - plan.nominal_m);
                     let check = Check {
                         condition: Condition::GapsSettled,
                         magnet: err.0,
@@ -1137,7 +1293,7 @@ impl Sequencer {
                     self.sp.gap_m[i] += self.gap_offset(i, tick, dt);
                 }
                 // Judge the measured gaps against the setpoints they answer.
-                let err = worst(active, &m.magnet_valid, |i| m.gap_m[i] - prev.gap_m[i]);
+                let err = worst(active, &m.gap_valid, |i| m.gap_m[i] - prev.gap_m[i]);
                 if err.1 > h.max_gap_error_m {
                     let check = Check {
                         condition: Condition::GapErrorWithinLimit,
@@ -1165,7 +1321,7 @@ impl Sequencer {
                 self.sp.lateral_m = 0.0;
                 self.sp.yaw_rad = 0.0;
                 if t + 1e-9 >= d.duration_s {
-                    let low = worst(active, &m.magnet_valid, |i| {
+                    let low = worst(active, &m.gap_valid, |i| {
                         (plan.resting_m - d.landed_tolerance_m - m.gap_m[i]).max(0.0)
                     });
                     let check = Check {
@@ -1333,17 +1489,17 @@ fn convert(
     for i in 0..MAGNETS {
         let gap = models.gap[i].to_si(v[ix.gap[i]]);
         let hall = models.hall[i].to_si(v[ix.hall[i]]);
-        m.magnet_valid[i] = gap.is_ok() && hall.is_ok();
+        m.gap_valid[i] = gap.is_ok();
+        m.flux_valid[i] = hall.is_ok();
         m.gap_m[i] = gap.unwrap_or(f64::NAN);
         m.flux_density_t[i] = hall.unwrap_or(f64::NAN);
-        match models.accel[i].to_si(v[ix.accel[i]]) {
-            Ok(a) => m.accel_m_s2[i] = a,
-            Err(_) => monitors_ok = false,
-        }
-        match models.current_monitor[i].to_si(v[ix.current_monitor[i]]) {
-            Ok(c) => m.current_a[i] = c,
-            Err(_) => monitors_ok = false,
-        }
+        // An out-of-band monitor is unknown (NaN), never its last value:
+        // the checks that need a current skip that magnet.
+        let accel = models.accel[i].to_si(v[ix.accel[i]]);
+        let current = models.current_monitor[i].to_si(v[ix.current_monitor[i]]);
+        monitors_ok &= accel.is_ok() && current.is_ok();
+        m.accel_m_s2[i] = accel.unwrap_or(f64::NAN);
+        m.current_a[i] = current.unwrap_or(f64::NAN);
     }
     for l in 0..LATERALS {
         let y = models.lateral[l].to_si(v[ix.lateral[l]]);
@@ -1396,22 +1552,44 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
     let mut last_gap_v = [f64::NAN; MAGNETS];
     let mut written_cmd = [0.0f64; MAGNETS];
     let mut written_enable = false;
-    let mut expected_fast_a = [0.0f64; MAGNETS];
-    let mut expected_slow_a = [0.0f64; MAGNETS];
+    let mut current_model = CurrentModel::default();
     // Magnets de-energized for the landing because their gap reading is
     // not to be trusted (`Fault::distrusts_gap_sensor`), and the others.
     let mut dropped = [false; MAGNETS];
     let mut flying = active;
-    // Magnets lost to a landing fault (`Fault::loses_magnet`), and whether
-    // the degraded configuration has taken over.
+    // Magnets lost to a landing fault (`Fault::loses_magnet`), and those
+    // the controller has been reconfigured without.
     let mut lost = [false; MAGNETS];
-    let mut degraded_in_force = false;
+    let mut reconfigured = [false; MAGNETS];
+    // Readings the controller has been told it lost: (gap, Hall).
+    let mut reading_lost = [(false, false); MAGNETS];
+    // A loss that leaves magnets unable to share the weight: (the magnet
+    // with the smallest share, 1-based; that share of an even one).
+    let mut unlandable: Option<(u8, f64)> = None;
+    // The digital inputs of the last scan read, and when the last control
+    // update (a scan read and the outputs written) was: ns of the loop's
+    // clock (ticks in lockstep).
+    let mut last_di = 0u32;
+    let mut last_update_ns = 0u64;
+    let mut unread_scans = 0u64;
+    let mut write_ok_last = true;
+    let mut last_stage_output = StageOutput {
+        enable: false,
+        controller_on: false,
+        reset_controller: false,
+        current_scale: 1.0,
+    };
+    // The recording to rest: the tick the procedure ended, and since when
+    // the bogie has been at rest.
+    let mut done_tick: Option<u64> = None;
+    let mut rest_since: Option<u64> = None;
+    let mut rest_reached = false;
+    let mut rest_blocker = None;
     let mut scan = InputScan::default();
     let mut m = Measurements::at([0.0; MAGNETS], [0.0; MAGNETS]);
     let mut out = OutputFrame::default();
     let mut sample = Sample::default();
     let mut abort = false;
-    let mut daq_error = false;
     let mut overrun_last = false;
     let mut consecutive_overruns = 0u32;
     let mut overruns = 0u64;
@@ -1442,10 +1620,29 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         let t0 = mono_ns();
         let read_ok = guard.daq.read_scan(&mut scan).is_ok();
         let t1 = mono_ns();
+        // A failed read is retried on the next tick: the outputs hold, and
+        // `daq_error` trips only once the loop has gone without a control
+        // update for longer than the budget (SAFETY.md). Until then the
+        // tick checks nothing that needs the scan and logs a dropout.
+        let clock_ns = if lockstep { tick * period_ns } else { t1 };
+        if tick == 0 {
+            last_update_ns = clock_ns;
+        }
+        let control_free_ns = clock_ns.saturating_sub(last_update_ns);
         // 3. Convert.
-        let monitors_ok = convert(&models, &index, &scan, &mut m);
-        // 4. Estimate.
-        setup.estimator.update(&m);
+        let monitors_ok = if read_ok {
+            last_di = scan.di;
+            let ok = convert(&models, &index, &scan, &mut m);
+            // 4. Estimate.
+            setup.estimator.update(&m);
+            ok
+        } else {
+            unread_scans += 1;
+            m.gap_valid = [false; MAGNETS];
+            m.flux_valid = [false; MAGNETS];
+            m.lateral_valid = [false; LATERALS];
+            true
+        };
         // Commands from other threads.
         while let Ok(cmd) = commands.pop() {
             match cmd {
@@ -1470,8 +1667,8 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
             events.push(tick, EventKind::AbortRequested);
         }
         // 5. Interlocks: this tick's faults, latched.
-        let estop = index.estop.is_asserted(scan.di);
-        let amp_fault = index.amplifier_fault.is_asserted(scan.di);
+        let estop = index.estop.is_asserted(last_di);
+        let amp_fault = index.amplifier_fault.is_asserted(last_di);
         let mut faults = 0u32;
         let mut detail = [(0u8, 0.0f64); Fault::SLOTS];
         let mut raise = |faults: &mut u32, f: Fault, magnet: usize, value: f64| {
@@ -1489,19 +1686,37 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
                 continue;
             }
             let c = m.current_a[i];
-            if !m.magnet_valid[i] {
-                let v = scan.ai_v[index.gap[i]];
-                raise(&mut faults, Fault::SensorInvalid, i + 1, v);
-            } else {
-                if m.gap_m[i] < limits.min_safe_m {
-                    raise(&mut faults, Fault::GapBelowMinSafe, i + 1, m.gap_m[i]);
-                } else if m.gap_m[i] > limits.max_safe_m {
-                    raise(&mut faults, Fault::GapAboveMaxSafe, i + 1, m.gap_m[i]);
+            if !read_ok {
+                // The current loop's model runs on the commands alone.
+                if written_enable {
+                    current_model.advance(i, written_cmd[i], &limits, dt);
                 }
-                let b = m.flux_density_t[i];
-                if b.abs() > limits.flux_max_t {
-                    raise(&mut faults, Fault::FluxOverLimit, i + 1, b);
-                }
+                continue;
+            }
+            if !m.gap_valid[i] {
+                raise(
+                    &mut faults,
+                    Fault::SensorInvalid,
+                    i + 1,
+                    scan.ai_v[index.gap[i]],
+                );
+            } else if m.gap_m[i] < limits.min_safe_m {
+                raise(&mut faults, Fault::GapBelowMinSafe, i + 1, m.gap_m[i]);
+            } else if m.gap_m[i] > limits.max_safe_m {
+                raise(&mut faults, Fault::GapAboveMaxSafe, i + 1, m.gap_m[i]);
+            }
+            let b = m.flux_density_t[i];
+            if !m.flux_valid[i] {
+                raise(
+                    &mut faults,
+                    Fault::SensorInvalid,
+                    i + 1,
+                    scan.ai_v[index.hall[i]],
+                );
+            } else if b.abs() > limits.flux_max_t {
+                raise(&mut faults, Fault::FluxOverLimit, i + 1, b);
+            }
+            if m.gap_valid[i] && m.flux_valid[i] {
                 if let Some(d) = limits.flux_gap_error_m(m.gap_m[i], b, c) {
                     flux_gap_error_m[i] = d;
                     if d.abs() > limits.gap_flux_disagree_m {
@@ -1539,19 +1754,13 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
             // The monitor against the current loop's model driven by the
             // commands the amplifier was given (slew at the bus included).
             if written_enable && c.is_finite() {
-                let want =
-                    written_cmd[i].clamp(-limits.command_full_scale_a, limits.command_full_scale_a);
-                let (f, sl) = (limits.inductance_fast_h, limits.inductance_slow_h);
-                expected_fast_a[i] = limits.expected_current(expected_fast_a[i], want, f, dt);
-                expected_slow_a[i] = limits.expected_current(expected_slow_a[i], want, sl, dt);
-                let lo = expected_fast_a[i].min(expected_slow_a[i]) - limits.disagree_a;
-                let hi = expected_fast_a[i].max(expected_slow_a[i]) + limits.disagree_a;
+                let want = current_model.advance(i, written_cmd[i], &limits, dt);
+                let (lo, hi) = current_model.band(i, limits.disagree_a);
                 if c < lo || c > hi {
                     raise(&mut faults, Fault::CurrentDisagree, i + 1, c - want);
                 }
             } else if c.is_finite() {
-                expected_fast_a[i] = c;
-                expected_slow_a[i] = c;
+                current_model.settle(i, c);
             }
         }
         // The gaps against their modes, while levitating: every active
@@ -1564,7 +1773,8 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
             .flatten()
             .all(|r| r.abs() <= 0.5 * limits.gap_mode_residual_m);
         flux_gap_change.update(&flux_gap_error_m, gaps_agree);
-        let levitating = (0..MAGNETS).all(|i| !active[i] || flux_gap_error_m[i].is_finite());
+        let levitating =
+            read_ok && (0..MAGNETS).all(|i| !active[i] || flux_gap_error_m[i].is_finite());
         if levitating {
             if let Some((i, r)) = residual.judge(
                 &residual_m,
@@ -1575,6 +1785,9 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
             }
         }
         for l in 0..LATERALS {
+            if !read_ok {
+                break;
+            }
             if !m.lateral_valid[l] {
                 raise(
                     &mut faults,
@@ -1598,8 +1811,15 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         if amp_fault {
             faults |= Fault::AmplifierFault.bit();
         }
-        if !read_ok || daq_error {
-            faults |= Fault::DaqError.bit();
+        // Only a failing DAQ: a late tick (the host, not the DAQ) is the
+        // wake-up latency's and the overruns' to judge.
+        if (!read_ok || !write_ok_last) && control_free_ns > limits.control_free_budget_ns {
+            raise(
+                &mut faults,
+                Fault::DaqError,
+                0,
+                control_free_ns as f64 * 1e-9,
+            );
         }
         if overrun_last {
             faults |= Fault::Overrun.bit();
@@ -1613,6 +1833,9 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
                 0,
                 wake_latency_ns as f64 * 1e-9,
             );
+        }
+        if let Some((magnet, share)) = unlandable {
+            raise(&mut faults, Fault::UnlandableLoss, magnet as usize, share);
         }
         if logger_failed.load(Ordering::Relaxed) {
             faults |= Fault::LoggerFailure.bit();
@@ -1643,22 +1866,63 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
                 }
             }
         }
-        // A lost magnet outside the degraded configuration: it lands the
-        // bogie from here, started afresh at these measurements.
-        if !degraded_in_force && lost.contains(&true) {
-            if let Some(degraded) = setup.degraded.as_mut() {
-                let drives = degraded.active();
-                if (0..MAGNETS).all(|i| !(lost[i] && drives[i])) {
-                    std::mem::swap(&mut setup.controller, degraded);
-                    setup.controller.reset(&m, &seq.sp);
-                    degraded_in_force = true;
-                    let mut mask = 0u8;
-                    for i in 0..MAGNETS {
-                        flying[i] &= drives[i];
-                        mask |= u8::from(drives[i]) << i;
-                    }
-                    events.push(tick, EventKind::ControllerDegraded { magnets: mask });
+        // Readings lost to a landing fault: an invalid gap or Hall reading
+        // (`sensor_invalid`), a stuck gap reading (`sensor_stuck`); the
+        // controller goes on without them (`Controller::lose`).
+        for (f, stuck) in [(Fault::SensorInvalid, false), (Fault::SensorStuck, true)] {
+            if faults & f.bit() == 0 || interlocks.reaction_of(f) < Reaction::Land {
+                continue;
+            }
+            for i in 0..MAGNETS {
+                let gap_lost = if stuck {
+                    stuck_count[i] >= limits.stuck_ticks
+                } else {
+                    !m.gap_valid[i]
+                };
+                if active[i] && gap_lost && !reading_lost[i].0 {
+                    reading_lost[i].0 = true;
+                    setup.controller.lose(i, Loss::GapReading);
                 }
+                if active[i] && !stuck && !m.flux_valid[i] && !reading_lost[i].1 {
+                    reading_lost[i].1 = true;
+                    setup.controller.lose(i, Loss::FluxReading);
+                }
+            }
+        }
+        // A lost magnet: the controller lands on the others, reconfigured,
+        // without its gap reading where that is indicted, and drops its
+        // flux loop where the gain file says so.
+        for i in 0..MAGNETS {
+            if lost[i] && !reconfigured[i] {
+                reconfigured[i] = true;
+                setup.controller.lose(i, Loss::Actuator);
+                if dropped[i] && !reading_lost[i].0 {
+                    reading_lost[i].0 = true;
+                    setup.controller.lose(i, Loss::GapReading);
+                }
+                if setup.drop_flux_loop_on_loss {
+                    setup.controller.drop_flux_loop();
+                }
+                let mut driven = 0u8;
+                let mut lost_mask = 0u8;
+                for k in 0..MAGNETS {
+                    driven |= u8::from(active[k] && !lost[k]) << k;
+                    lost_mask |= u8::from(lost[k]) << k;
+                }
+                // The others cannot share the weight: no landing on them
+                // (from the next tick, `unlandable_loss`).
+                let (magnet, share) = setup.smallest_share_after_loss[lost_mask as usize];
+                if share < limits.min_share_of_even {
+                    unlandable = Some((magnet, share));
+                }
+                events.push(
+                    tick,
+                    EventKind::MagnetLost {
+                        magnet: (i + 1) as u8,
+                        driven,
+                        flux_loop: setup.controller.has_flux_loop(),
+                    },
+                );
             }
         }
         if ack_request {
@@ -1693,28 +1957,37 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
             );
         }
         // 6. Procedure: the setpoints and enables of this tick.
+        // An unread scan holds the stage (its conditions need the scan),
+        // but a safe-off ends the procedure at once.
         let stage_in_force = seq.stage;
-        let so = seq.step(
-            &plan,
-            &TickInputs {
-                tick,
-                dt,
-                m: &m,
-                reaction: interlocks.reaction,
-                abort,
-                estop,
-                amp_fault,
-                reset_ok: interlocks.reset_ok,
-                active: &flying,
-            },
-            &mut events,
-        );
+        if read_ok || interlocks.reaction == Reaction::SafeOff {
+            last_stage_output = seq.step(
+                &plan,
+                &TickInputs {
+                    tick,
+                    dt,
+                    m: &m,
+                    reaction: interlocks.reaction,
+                    abort,
+                    estop,
+                    amp_fault,
+                    reset_ok: interlocks.reset_ok,
+                    active: &flying,
+                },
+                &mut events,
+            );
+        }
+        let so = last_stage_output;
+        last_stage_output.reset_controller = false;
         // 7. Control.
         if so.reset_controller {
             setup.controller.reset(&m, &seq.sp);
         }
         let mut cmd = [0.0; MAGNETS];
-        if so.controller_on {
+        if so.controller_on && !read_ok {
+            // Nothing new to control on: the outputs hold.
+            cmd = written_cmd;
+        } else if so.controller_on {
             cmd = setup.controller.step(&m, &seq.sp).current_command_a;
             for (c, off) in cmd.iter_mut().zip(dropped) {
                 *c = if off { 0.0 } else { *c * so.current_scale };
@@ -1739,21 +2012,30 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         index.heartbeat.drive(&mut out.do_bits, heartbeat);
         // 9. Write, timed here.
         let t2 = mono_ns();
-        daq_error = guard.daq.write(&out).is_err();
+        let write_ok = guard.daq.write(&out).is_ok();
+        if read_ok && write_ok {
+            last_update_ns = clock_ns;
+        }
+        write_ok_last = write_ok;
         written_cmd = cmd;
         written_enable = enable;
         let t3 = mono_ns();
 
-        // Statistics of the stage this tick ran in.
-        let st = &mut stages[stage_in_force.index().min(5)];
-        st.ticks += 1;
-        st.entered = true;
+        // Statistics of the stage this tick ran in (not the recording to
+        // rest after the procedure's end).
+        if let Some(st) = stages.get_mut(stage_in_force.index()) {
+            st.ticks += 1;
+            st.entered = true;
+        }
         for i in 0..MAGNETS {
-            if !active[i] {
+            let Some(st) = stages.get_mut(stage_in_force.index()) else {
+                break;
+            };
+            if !active[i] || !read_ok {
                 continue;
             }
             let ms = &mut st.magnets[i];
-            if m.magnet_valid[i] {
+            if m.gap_valid[i] {
                 let e = m.gap_m[i] - sample.setpoint_gap_m[i];
                 if tick > 0 {
                     ms.samples += 1;
@@ -1780,7 +2062,9 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         sample.flux_density_t = m.flux_density_t;
         sample.accel_m_s2 = m.accel_m_s2;
         sample.current_a = m.current_a;
-        sample.magnet_valid = m.magnet_valid;
+        for i in 0..MAGNETS {
+            sample.magnet_valid[i] = m.gap_valid[i] && m.flux_valid[i];
+        }
         sample.lateral_valid = m.lateral_valid;
         sample.modes = setup.estimator.modes;
         sample.mode_rates = setup.estimator.rates;
@@ -1800,23 +2084,52 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         sample.overruns = overruns;
         sample.dropped_samples = dropped_samples;
         sample.dropped_events = events.dropped;
-        let finished = seq.stage == StageKind::Done || tick + 1 >= setup.max_ticks;
+        // After the procedure's end: on until the bogie is at rest.
+        if seq.stage == StageKind::Done {
+            done_tick.get_or_insert(tick);
+            let rest = &setup.rest;
+            let mut believed = [false; MAGNETS];
+            for i in 0..MAGNETS {
+                believed[i] = active[i] && !dropped[i] && stuck_count[i] < limits.stuck_ticks;
+            }
+            if read_ok {
+                rest_blocker = rest.blocker(&m, &believed, plan.resting_m);
+            }
+            let at_rest = read_ok && rest_blocker.is_none();
+            if !at_rest {
+                rest_since = None;
+            } else if (tick - *rest_since.get_or_insert(tick)) as f64 * dt + 1e-9 >= rest.settle_s {
+                rest_reached = true;
+            }
+        }
+        let rest_over = done_tick
+            .is_some_and(|d| rest_reached || (tick - d) as f64 * dt + 1e-9 >= setup.rest.timeout_s);
+        let finished = rest_over || tick + 1 >= setup.max_ticks;
         if finished {
             let succeeded = seq.failure.is_none() && interlocks.reaction < Reaction::Land;
-            events.push(tick, EventKind::Finished { succeeded });
+            events.push(
+                tick,
+                EventKind::Finished {
+                    succeeded,
+                    at_rest: rest_reached,
+                },
+            );
         }
         let mut s = sample;
-        loop {
-            match sample_ring.push(s) {
-                Ok(()) => break,
-                Err(rtrb::PushError::Full(back)) => {
-                    if lockstep && !sample_ring.is_abandoned() {
-                        logger_waits += 1;
-                        std::thread::yield_now();
-                        s = back;
-                    } else {
-                        dropped_samples += 1;
-                        break;
+        // An unread scan has nothing to log: the logger writes a dropout.
+        if read_ok {
+            loop {
+                match sample_ring.push(s) {
+                    Ok(()) => break,
+                    Err(rtrb::PushError::Full(back)) => {
+                        if lockstep && !sample_ring.is_abandoned() {
+                            logger_waits += 1;
+                            std::thread::yield_now();
+                            s = back;
+                        } else {
+                            dropped_samples += 1;
+                            break;
+                        }
                     }
                 }
             }
@@ -1863,6 +2176,12 @@ pub fn run_loop<D: Daq>(daq: &mut D, mut setup: LoopSetup, io: LoopIo) -> LoopRe
         final_gap_m: m.gap_m,
         final_current_a: m.current_a,
         hold_started_s: seq.hold_started_tick.map(|t| t as f64 * dt),
+        rest: RestReport {
+            reached: rest_reached,
+            blocker: rest_blocker.filter(|_| !rest_reached),
+            recorded_s: done_tick.map_or(0.0, |d| (tick - d) as f64 * dt),
+        },
+        unread_scans,
         realtime_warnings,
         wall_s: wall_start.elapsed().as_secs_f64(),
     }
@@ -1981,6 +2300,22 @@ mod tests {
     }
 
     const SIX: [usize; 6] = [1, 2, 3, 4, 5, 6];
+
+    #[test]
+    fn the_heave_pole_folds_in_about_sqrt_of_the_gap_over_twice_g() {
+        // F ~ (I/z)^2 alone gives dF/dz = -2F/z, so tau = sqrt(z0 / 2g); the
+        // fringing term (Eq. 2.20's rho) softens the spring a little.
+        let params = BogieParams::odu_bogie().expect("the parameter file");
+        let ideal_s = (params.gap.nominal_m / (2.0 * params.vehicle.gravity_m_s2)).sqrt();
+        for magnets in [6, 4] {
+            let tau_s = heave_e_folding_s(&params, magnets);
+            println!(
+                "heave e-folding time, {magnets} magnets: {:.2} ms",
+                tau_s * 1e3
+            );
+            assert!(tau_s > ideal_s && tau_s < 1.05 * ideal_s, "{tau_s} s");
+        }
+    }
     const GAP_MODES: [Mode; 4] = [Mode::Heave, Mode::Roll, Mode::Pitch, Mode::Twist];
 
     /// 10 mm plus any combination of the gap modes.
@@ -2152,7 +2487,13 @@ mod tests {
                 value: 0.0,
             },
         );
-        sink.push(101, EventKind::Finished { succeeded: false });
+        sink.push(
+            101,
+            EventKind::Finished {
+                succeeded: false,
+                at_rest: false,
+            },
+        );
         assert_eq!(sink.dropped, 88);
         let last: Vec<Event> = std::iter::from_fn(|| rx.pop().ok()).collect();
         assert!(matches!(

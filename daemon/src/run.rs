@@ -11,6 +11,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use maglev_calibration::sensor_cal::SensorCalibration;
 use maglev_calibration::{sha256_hex, BogieParams, FileError};
+use maglev_controllers::gains::FluxOnLoss;
 use maglev_controllers::{build_controller, Geometry};
 use maglev_drivers::channel_map::MapMode;
 use maglev_drivers::comedi::{hw_check, ComediDaq, HwCheckOptions, OpenOptions};
@@ -28,7 +29,8 @@ use crate::interlock::Fault;
 use crate::logger::{self, LoggerReport, LoggerSetup, RecordedFile, Tap};
 use crate::procedure::{self, Procedure, StageKind};
 use crate::rt::{
-    self, Command, Estimator, InterlockLimits, LoopIo, LoopReport, LoopSetup, Plan, Timing,
+    self, Command, Estimator, InterlockLimits, LoopIo, LoopReport, LoopSetup, Plan, RestWatch,
+    Timing,
 };
 use crate::sample::MAGNETS;
 
@@ -327,8 +329,11 @@ pub struct RunReport {
     pub hold_late_s: Option<f64>,
     pub period_s: f64,
     /// The simulated bench's view (sim backend only): heartbeat watchdog,
-    /// injected faults' times, skid touchdowns, and the plant's rail contacts.
+    /// injected faults' times, skid touchdowns, and the plant's rail
+    /// contacts, after the bench coasted on 0.5 s past the loop's end.
     pub sim: Option<(SafetyLog, ContactLog)>,
+    /// The same view at the loop's last tick (the log's end).
+    pub sim_at_loop_end: Option<SafetyLog>,
 }
 
 impl RunReport {
@@ -429,6 +434,47 @@ impl RunReport {
             l.dropped_samples,
             l.dropped_events
         );
+        let rest = &l.rest;
+        let _ = match rest.blocker {
+            None if rest.reached => writeln!(
+                s,
+                "  recorded to rest: on the skids with the currents decayed {:.3} s after the procedure's end",
+                rest.recorded_s
+            ),
+            blocker => writeln!(
+                s,
+                "  NOT confirmed at rest after {:.3} s of recording past the procedure's end{}",
+                rest.recorded_s,
+                blocker.map_or(String::new(), |b| if b.gap {
+                    format!(": gap {} reads {:.2} mm", b.magnet, b.value * 1e3)
+                } else {
+                    format!(": current monitor {} reads {:.2} A with the amplifiers disabled", b.magnet, b.value)
+                })
+            ),
+        };
+        if l.unread_scans > 0 {
+            let _ = writeln!(
+                s,
+                "  unread scans: {} (DAQ errors; logged as dropouts)",
+                l.unread_scans
+            );
+        }
+        if let Some((safety, contacts)) = &self.sim {
+            let speeds: Vec<String> = (0..MAGNETS)
+                .filter(|&i| self.active[i] || safety.touchdown_s[i].is_some())
+                .map(|i| format!("{}: {:.3}", i + 1, safety.touchdown_speed_m_s[i]))
+                .collect();
+            let _ = writeln!(
+                s,
+                "  simulated bench: rail contacts {}, closest approach to the rail {:.2} mm, touchdown speeds m/s [{}], heartbeat watchdog {}",
+                contacts.rail_contacts.iter().sum::<u32>(),
+                safety.min_gap_m() * 1e3,
+                speeds.join(", "),
+                safety
+                    .watchdog_tripped_s
+                    .map_or("not tripped".to_string(), |t| format!("tripped at {t:.4} s")),
+            );
+        }
         if let Some(late) = self.hold_late_s {
             if late.abs() > 1e-9 {
                 let _ = writeln!(
@@ -477,6 +523,16 @@ impl RunReport {
             "overruns": l.overruns,
             "dropped_samples": l.dropped_samples,
             "dropped_events": l.dropped_events,
+            "unread_scans": l.unread_scans,
+            "rest": {
+                "reached": l.rest.reached,
+                "recorded_s": l.rest.recorded_s,
+                "blocker": l.rest.blocker.map(|b| json!({
+                    "magnet": b.magnet,
+                    "reading": if b.gap { "gap_m" } else { "current_a" },
+                    "value": b.value,
+                })),
+            },
             "realtime_warnings": l.realtime_warnings,
             "log": self.log_path.display().to_string(),
         })
@@ -686,10 +742,6 @@ fn loop_setup(opts: &RunOptions, p: &Prepared) -> Result<LoopSetup, DaemonError>
     let period_s = period_ns as f64 * 1e-9;
     let plan = Plan::new(&p.procedure.file.value, params);
     let controller = build_controller(params, gains, &p.procedure.gains.path)?;
-    let degraded = match &p.procedure.degraded {
-        Some(d) => Some(build_controller(params, &d.value, &d.path)?),
-        None => None,
-    };
     let active = controller.active();
     let geometry = Geometry::new(params, &gains.magnets, gains.stagger)
         .map_err(|e| FileError::new(&p.procedure.gains.path, "magnets", "", e))?;
@@ -701,13 +753,20 @@ fn loop_setup(opts: &RunOptions, p: &Prepared) -> Result<LoopSetup, DaemonError>
         + f.hold.duration_s
         + f.land.timeout_s
         + f.disarm.timeout_s
+        + p.config.rt_loop.rest_timeout_s
         + 1.0;
     let setup = LoopSetup {
         plan,
         models: p.sensor_models,
         index: p.channel_map.index,
         controller,
-        degraded,
+        smallest_share_after_loss: std::array::from_fn(|mask| {
+            let (i, share) = geometry.smallest_share_without(mask as u8);
+            ((i + 1) as u8, share)
+        }),
+        drop_flux_loop_on_loss: gains
+            .magnet_loss
+            .is_some_and(|l| l.flux_loop == FluxOnLoss::Drop),
         active,
         estimator,
         timing: if opts.paced {
@@ -717,7 +776,12 @@ fn loop_setup(opts: &RunOptions, p: &Prepared) -> Result<LoopSetup, DaemonError>
         },
         period_ns,
         max_consecutive_overruns: p.config.rt_loop.max_consecutive_overruns,
-        limits: InterlockLimits::new(&p.config.interlocks, params, period_s),
+        limits: InterlockLimits::new(
+            &p.config.interlocks,
+            params,
+            active.iter().filter(|a| **a).count(),
+            period_s,
+        ),
         acknowledge_on_start: true,
         abort_at_tick: opts
             .abort_after_s
@@ -726,6 +790,12 @@ fn loop_setup(opts: &RunOptions, p: &Prepared) -> Result<LoopSetup, DaemonError>
             .software_estop_after_s
             .map(|s| (s / period_s).round().max(0.0) as u64),
         max_ticks: (budget_s / period_s).ceil() as u64,
+        rest: RestWatch {
+            tolerance_m: f.land.landed_tolerance_m,
+            current_below_a: f.disarm.current_below_a,
+            settle_s: p.config.rt_loop.rest_settle_s,
+            timeout_s: p.config.rt_loop.rest_timeout_s,
+        },
         realtime: p.config.realtime,
     };
     Ok(setup)
@@ -771,8 +841,13 @@ pub fn execute_tapped(
             // After the loop, the bench runs on 0.5 s with the outputs off:
             // the bogie's end state (on its skids or not) is in the report.
             execute_on(opts, p, daq, setup, stop, control, tap, |d: &mut SimDaq| {
+                let at_loop_end = *d.safety_log();
                 d.coast(0.5);
-                Some((*d.safety_log(), *d.plant().contacts()))
+                Some(SimView {
+                    at_loop_end,
+                    after_coast: *d.safety_log(),
+                    contacts: *d.plant().contacts(),
+                })
             })
         }
         Backend::Comedi => {
@@ -804,6 +879,13 @@ pub fn execute_tapped(
             )
         }
     }
+}
+
+/// What the simulated bench saw, at the loop's end and after coasting on.
+struct SimView {
+    at_loop_end: SafetyLog,
+    after_coast: SafetyLog,
+    contacts: ContactLog,
 }
 
 /// The out-of-process simulated bench (`maglev-sim serve`) on `--sim-socket`.
@@ -855,7 +937,7 @@ fn execute_on<D: Daq + Send + 'static>(
     stop: Option<Arc<AtomicBool>>,
     control: Option<Arc<RunControl>>,
     tap: Option<Tap>,
-    probe: fn(&mut D) -> Option<(SafetyLog, ContactLog)>,
+    probe: fn(&mut D) -> Option<SimView>,
 ) -> Result<RunReport, DaemonError> {
     let params = &p.params;
     let period_ns = setup.period_ns;
@@ -1007,7 +1089,8 @@ fn execute_on<D: Daq + Send + 'static>(
         active,
         stages,
         period_s,
-        sim,
+        sim: sim.as_ref().map(|v| (v.after_coast, v.contacts)),
+        sim_at_loop_end: sim.as_ref().map(|v| v.at_loop_end),
     };
     let summary = report.summary_json();
     report.logger = logger.finish(Some(summary)).map_err(DaemonError::Log)?;
@@ -1039,6 +1122,46 @@ pub fn check(opts: &RunOptions) -> Result<String, DaemonError> {
             f.path.display(),
             f.sha256_hex
         );
+    }
+    s.push_str(&magnet_loss_outcomes(&p)?);
+    Ok(s)
+}
+
+/// What the run does when it loses each of its magnets (SAFETY.md,
+/// "Losing a magnet"): a landing on the others, with or without the flux
+/// loop, or a safe-off where the others cannot share the weight.
+fn magnet_loss_outcomes(p: &Prepared) -> Result<String, DaemonError> {
+    let gains = &p.procedure.gains.value;
+    let geometry = Geometry::new(&p.params, &gains.magnets, gains.stagger)
+        .map_err(|e| FileError::new(&p.procedure.gains.path, "magnets", "", e))?;
+    let limit = p
+        .config
+        .interlocks
+        .unlandable_loss
+        .limit
+        .unwrap_or(maglev_controllers::geometry::MIN_SHARE_OF_EVEN);
+    let flux = match gains.magnet_loss.map(|l| l.flux_loop) {
+        Some(FluxOnLoss::Keep) => ", keeping the flux loop",
+        Some(FluxOnLoss::Drop) => ", without the flux loop",
+        None => "",
+    };
+    let mut s =
+        String::from("  on losing a magnet (a dead coil or amplifier, an indicted gap reading):\n");
+    for i in geometry.active_indices() {
+        let (k, share) = geometry.smallest_share_without(1 << i);
+        let _ = if share >= limit {
+            writeln!(s, "    magnet {}: lands on the others{flux}", i + 1)
+        } else {
+            writeln!(
+                s,
+                "    magnet {}: safe-off (unlandable_loss): the others cannot share the weight; \
+                 magnet {} would carry {:.0} % of an even share, below {:.0} %",
+                i + 1,
+                k + 1,
+                share.max(0.0) * 100.0 + 0.0,
+                limit * 100.0
+            )
+        };
     }
     Ok(s)
 }

@@ -211,15 +211,20 @@ pub enum EventKind {
     AbortRequested,
     /// The hold's test input started.
     TestInputStarted,
-    /// A controlled landing switched to the degraded configuration after
-    /// losing a magnet outside it; `magnets`: the ones it drives (bit i =
-    /// magnet i + 1).
-    ControllerDegraded {
-        magnets: u8,
+    /// A magnet was lost (its coil, its amplifier or its gap reading) and
+    /// the controller reconfigured for the landing on the others:
+    /// `magnet` (1-based), `driven` the magnets it still drives (bit i =
+    /// magnet i + 1), and whether its flux inner loop is still on.
+    MagnetLost {
+        magnet: u8,
+        driven: u8,
+        flux_loop: bool,
     },
-    /// The loop finished; `succeeded` as the run's outcome.
+    /// The loop finished; `succeeded` as the run's outcome, `at_rest`
+    /// whether the bogie was at rest on its skids (`rt::RestWatch`).
     Finished {
         succeeded: bool,
+        at_rest: bool,
     },
 }
 
@@ -233,7 +238,7 @@ impl EventKind {
             Self::Reaction { .. } => "reaction",
             Self::AbortRequested => "abort_requested",
             Self::TestInputStarted => "test_input_started",
-            Self::ControllerDegraded { .. } => "controller_degraded",
+            Self::MagnetLost { .. } => "magnet_lost",
             Self::Finished { .. } => "finished",
         }
     }

@@ -190,7 +190,7 @@ impl Default for FaultState {
 /// What the simulated bench saw of the safety chain: when the amplifiers'
 /// heartbeat watchdog tripped, when each injected fault took effect, and
 /// each magnet's landing on its skid (the speed it touched down at).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SafetyLog {
     /// Plant time of the first heartbeat-watchdog trip.
     pub watchdog_tripped_s: Option<f64>,
@@ -202,11 +202,35 @@ pub struct SafetyLog {
     pub touchdown_s: [Option<f64>; MAGNETS],
     /// Per magnet: the true gap after the last control period.
     pub final_gap_m: [f64; MAGNETS],
+    /// Per magnet: the smallest true gap it reached (its closest approach
+    /// to the rail).
+    pub min_gap_m: [f64; MAGNETS],
+    /// Per magnet: the true coil current after the last control period.
+    pub final_current_a: [f64; MAGNETS],
+}
+
+impl Default for SafetyLog {
+    fn default() -> Self {
+        Self {
+            watchdog_tripped_s: None,
+            first_fault_s: None,
+            touchdown_speed_m_s: [0.0; MAGNETS],
+            touchdown_s: [None; MAGNETS],
+            final_gap_m: [0.0; MAGNETS],
+            min_gap_m: [f64::INFINITY; MAGNETS],
+            final_current_a: [0.0; MAGNETS],
+        }
+    }
 }
 
 impl SafetyLog {
     /// The fastest touchdown of any magnet.
     pub fn max_touchdown_speed_m_s(&self) -> f64 {
         self.touchdown_speed_m_s.iter().fold(0.0, |a, &b| a.max(b))
+    }
+
+    /// The smallest true gap any magnet reached.
+    pub fn min_gap_m(&self) -> f64 {
+        self.min_gap_m.iter().fold(f64::INFINITY, |a, &b| a.min(b))
     }
 }

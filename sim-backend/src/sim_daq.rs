@@ -276,6 +276,8 @@ impl SimDaq {
             }
             self.on_skid[i] = on_skid;
             self.safety.final_gap_m[i] = s.gap_m[i];
+            self.safety.min_gap_m[i] = self.safety.min_gap_m[i].min(s.gap_m[i]);
+            self.safety.final_current_a[i] = s.current_a[i];
         }
     }
 

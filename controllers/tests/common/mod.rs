@@ -84,7 +84,8 @@ impl Rig {
         for i in 0..MAGNETS {
             let gap = self.models.gap[i].to_si(v[ix.gap[i]]);
             let hall = self.models.hall[i].to_si(v[ix.hall[i]]);
-            m.magnet_valid[i] = gap.is_ok() && hall.is_ok();
+            m.gap_valid[i] = gap.is_ok();
+            m.flux_valid[i] = hall.is_ok();
             m.gap_m[i] = gap.unwrap_or(f64::NAN);
             m.flux_density_t[i] = hall.unwrap_or(f64::NAN);
             m.accel_m_s2[i] = self.models.accel[i].to_si(v[ix.accel[i]]).unwrap_or(0.0);
