@@ -143,7 +143,10 @@ pub struct FlexibleMode {
     pub shape: Vec<f64>,
 }
 
-/// The guideway girder of chapter 5 (Eq. 5.1-5.6).
+/// The guideway girder of chapter 5 (Eq. 5.1-5.6): identical spans, each a
+/// simply supported beam of `span_m` between rigid parts of
+/// `column_rigid_length_m` over the columns, with the joints in their middle;
+/// and Sec. 6.2's extension to the girder's lateral and roll modes.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Girder {
@@ -152,8 +155,25 @@ pub struct Girder {
     pub mass_per_length_kg_m: f64,
     pub flexural_rigidity_n_m2: f64,
     pub damping_ratio: f64,
+    /// Heave (vertical bending) modes per span (Sec. 5.8: five).
     pub modes: usize,
+    /// The rms of the rail's step at a joint (m).
+    pub joint_step_rms_m: f64,
+    /// The rms of the rail's kink (change of slope) at a joint (rad).
+    pub joint_kink_rms_rad: f64,
+    /// EI about the vertical axis: the span's lateral bending (N m^2).
+    pub lateral_flexural_rigidity_n_m2: f64,
+    /// GJ: the span's twist (N m^2).
+    pub torsional_rigidity_n_m2: f64,
+    /// The span's mass moment of inertia about its axis per length (kg m^2 / m).
+    pub polar_inertia_kg_m2_per_m: f64,
+    pub lateral_modes: usize,
+    pub roll_modes: usize,
 }
+
+/// The most modes of each kind a girder span carries (heave; lateral and roll).
+pub const MAX_GIRDER_HEAVE_MODES: usize = 8;
+pub const MAX_GIRDER_SIDE_MODES: usize = 4;
 
 /// The sensors and the DAQ's analog input.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -417,11 +437,12 @@ impl BogieParams {
         c.positive("girder.flexural_rigidity_n_m2", gi.flexural_rigidity_n_m2);
         c.non_negative("girder.damping_ratio", gi.damping_ratio);
         c.require(
-            gi.modes >= 1,
+            (1..=MAX_GIRDER_HEAVE_MODES).contains(&gi.modes),
             "girder.modes",
             gi.modes,
-            "must be at least 1",
+            &format!("must be from 1 to {MAX_GIRDER_HEAVE_MODES}"),
         );
+        self.validate_girder(&mut c);
 
         let d = &self.disturbances;
         for (i, speed) in d.girder_speeds_m_s.iter().enumerate() {
@@ -495,6 +516,69 @@ impl BogieParams {
             "must be below gap.min_safe_m",
         );
         c.finish()
+    }
+
+    /// The girder's extension and joints, and its fit to the bogie: a magnet
+    /// lies on one span at a time (the rigid part over a column is at least a
+    /// pole long), and the bogie on at most two.
+    fn validate_girder(&self, c: &mut Checker) {
+        let gi = &self.girder;
+        c.require(
+            gi.damping_ratio < 1.0,
+            "girder.damping_ratio",
+            gi.damping_ratio,
+            "must be below 1 (an underdamped beam)",
+        );
+        c.non_negative("girder.joint_step_rms_m", gi.joint_step_rms_m);
+        c.require(
+            gi.joint_step_rms_m < self.gap.nominal_m - self.gap.min_safe_m,
+            "girder.joint_step_rms_m",
+            gi.joint_step_rms_m,
+            "must be well below the margin gap.nominal_m - gap.min_safe_m (a step in mm typed as m?)",
+        );
+        c.non_negative("girder.joint_kink_rms_rad", gi.joint_kink_rms_rad);
+        c.require(
+            gi.joint_kink_rms_rad < 0.01,
+            "girder.joint_kink_rms_rad",
+            gi.joint_kink_rms_rad,
+            "must be below 0.01 rad (a kink in mrad typed as rad?)",
+        );
+        c.positive(
+            "girder.lateral_flexural_rigidity_n_m2",
+            gi.lateral_flexural_rigidity_n_m2,
+        );
+        c.positive("girder.torsional_rigidity_n_m2", gi.torsional_rigidity_n_m2);
+        c.positive(
+            "girder.polar_inertia_kg_m2_per_m",
+            gi.polar_inertia_kg_m2_per_m,
+        );
+        for (field, n) in [
+            ("girder.lateral_modes", gi.lateral_modes),
+            ("girder.roll_modes", gi.roll_modes),
+        ] {
+            c.require(
+                n <= MAX_GIRDER_SIDE_MODES,
+                field,
+                n,
+                &format!("must be from 0 to {MAX_GIRDER_SIDE_MODES}"),
+            );
+        }
+        c.require(
+            gi.column_rigid_length_m >= self.magnet.pole_length_m,
+            "girder.column_rigid_length_m",
+            gi.column_rigid_length_m,
+            "must be at least magnet.pole_length_m, so that a magnet lies on one span at a time",
+        );
+        let bogie_m = 2.0 * self.layout.half_base_m + self.magnet.pole_length_m;
+        c.require(
+            gi.span_m + gi.column_rigid_length_m > bogie_m,
+            "girder.span_m",
+            gi.span_m,
+            &format!(
+                "with girder.column_rigid_length_m must be longer than the bogie's magnets ({bogie_m} m), \
+                 so that the bogie lies on at most two spans"
+            ),
+        );
     }
 
     fn validate_layout(&self, c: &mut Checker) {

@@ -30,3 +30,8 @@ impl<T> DerefMut for CacheAligned<T> {
         &mut self.0
     }
 }
+
+impl<const N: usize> CacheAligned<[f64; N]> {
+    /// All zeros (std's `Default` stops at arrays of 32).
+    pub const ZERO: Self = CacheAligned([0.0; N]);
+}

@@ -6,6 +6,8 @@ use std::f64::consts::PI;
 
 use serde::{Deserialize, Serialize};
 
+use crate::track::TrackConfig;
+
 /// The parameter file's gust: a lateral force at the centre of gravity.
 pub use maglev_calibration::params::WindGust;
 
@@ -74,6 +76,10 @@ pub struct Disturbances {
     pub payload_step: Option<PayloadStep>,
     #[serde(default)]
     pub lateral_release: Option<LateralRelease>,
+    /// The bogie runs along the girder (chapter 5); none: the bench's rigid
+    /// rail. Scenario files give it as their own `[track]` table.
+    #[serde(skip)]
+    pub track: Option<TrackConfig>,
 }
 
 impl Disturbances {

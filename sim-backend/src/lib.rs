@@ -8,6 +8,7 @@ mod aligned;
 pub mod butterworth;
 pub mod disturbance;
 pub mod faults;
+pub mod girder;
 mod isa;
 pub mod model;
 pub mod noise;
@@ -16,6 +17,7 @@ pub mod remote;
 pub mod scenario;
 pub mod sensors;
 pub mod sim_daq;
+pub mod track;
 
 pub use disturbance::Disturbances;
 pub use faults::{FaultSchedule, InjectedFault, SafetyLog, ScheduledFault, SensorKind};

@@ -17,6 +17,7 @@
 //! Magnet forces act in the plane of the centre of gravity (the dissertation's
 //! model has no roll-lateral coupling through the magnets' height).
 
+use maglev_calibration::params::Girder;
 use maglev_calibration::{BogieParams, MagnetModel};
 
 /// Number of magnets the plant has.
@@ -66,6 +67,9 @@ pub struct BogieModel {
     pub force_floor_gap_m: f64,
     pub skid_friction_coefficient: f64,
     pub skid_friction_damping_n_s_per_m: f64,
+    /// The girder a track runs over (chapter 5), and the magnets' pole length along it.
+    pub girder: Girder,
+    pub pole_length_m: f64,
 }
 
 /// Errors in building the model from a (validated) parameter set.
@@ -137,6 +141,8 @@ impl BogieModel {
             force_floor_gap_m: p.contact.force_floor_gap_m,
             skid_friction_coefficient: p.contact.skid_friction_coefficient,
             skid_friction_damping_n_s_per_m: p.contact.skid_friction_damping_n_s_per_m,
+            girder: p.girder,
+            pole_length_m: p.magnet.pole_length_m,
         })
     }
 

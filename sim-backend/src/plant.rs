@@ -13,6 +13,7 @@ use maglev_calibration::magnetics::{any_lane, larger, smaller, AnchorBank, ANCHO
 
 use crate::aligned::CacheAligned;
 use crate::disturbance::Disturbances;
+use crate::girder::{GirderLanes, GirderModel, GirderTruth, GirderVec, Under};
 use crate::isa::{vectorized, HotPath, Tier};
 use crate::model::{BogieModel, Coords, MAGNETS, MAX_MODES};
 
@@ -134,6 +135,8 @@ pub struct Truth {
     /// The rail's downward displacement (gap variation).
     pub rail_m: f64,
     pub wind_force_n: f64,
+    /// The girder and the bogie's place along it, when it runs on one.
+    pub girder: Option<GirderTruth>,
 }
 
 /// What the bench's sensors and its skid log read every scan: the magnets'
@@ -148,6 +151,9 @@ pub struct SensedState {
     /// Vertical acceleration of each station (m/s^2, down +), gravity excluded.
     pub accel_m_s2: [f64; MAGNETS],
     pub current_a: [f64; MAGNETS],
+    /// The bogie's lateral place and yaw relative to its rails (on a
+    /// girder, to the line through the rails' lateral places under the
+    /// front and the rear magnets).
     pub lateral_m: f64,
     pub yaw_rad: f64,
 }
@@ -186,6 +192,20 @@ pub struct Plant {
     now: Evaluation,
     /// Coils whose circuit is open (fault injection): no current flows.
     coil_open: [bool; MAGNETS],
+    /// The girder, when the bogie runs along one.
+    girder: Option<Box<GirderPart>>,
+}
+
+/// The girder's part of the plant: its data, its state, and at the present
+/// state its rates (the next step's first stage) and the rail under the stations.
+#[derive(Debug, Clone)]
+struct GirderPart {
+    lanes: GirderLanes,
+    g: GirderVec,
+    dg: GirderVec,
+    under: Under,
+    /// The beam under the front magnets (a new one clears its slot).
+    front_beam: i64,
 }
 
 /// The width of the magnets' arrays on the hot path: the six magnets padded
@@ -328,6 +348,22 @@ impl Plant {
             }
         }
         let levitated = matches!(config.initial, InitialState::Levitated { .. });
+        let girder = config.disturbances.track.map(|track| {
+            let lanes = GirderLanes::new(
+                &model.girder,
+                &GirderModel::new(&model.girder, model.pole_length_m, track.roll_lateral),
+                &track,
+                &model.magnet_x_m,
+                &model.magnet_y_m,
+            );
+            Box::new(GirderPart {
+                front_beam: lanes.front_beam(0.0),
+                lanes,
+                g: GirderVec::ZERO,
+                dg: GirderVec::ZERO,
+                under: Under::default(),
+            })
+        });
         let first_anchor = model.magnet.anchor(x[0].max(model.force_floor_gap_m), 0.0);
         let step_s = config.period_s / config.substeps as f64;
         let payload_kg = config.disturbances.payload_step.map_or(0.0, |p| p.mass_kg);
@@ -351,6 +387,7 @@ impl Plant {
             sensed: SensedState::default(),
             now: Evaluation::default(),
             coil_open: [false; MAGNETS],
+            girder,
         };
         plant.ev.hold(plant.t, &mut plant.x);
         if levitated {
@@ -358,8 +395,40 @@ impl Plant {
             plant.refresh_forces();
             plant.settle_flexible_modes();
         }
+        if plant.girder.is_some() {
+            plant.settle_girder(levitated);
+        }
         plant.changed_outside_a_step();
         plant
+    }
+
+    /// Sets the girder to its static deflection under the bogie where it
+    /// starts (`w^2 q = Q`), and the bogie down with it, so that its mean gap
+    /// stays what the initial state says (levitated: the forces depend on the
+    /// gaps, so by fixed-point iteration; resting on its skids: under equal
+    /// shares of its weight, which the stiff skids would not let an iteration find).
+    fn settle_girder(&mut self, levitated: bool) {
+        let heave_at_rest = self.x[VERTICAL];
+        let share_n = self.ev.model.mass_kg * self.ev.model.gravity_m_s2 / MAGNETS as f64;
+        for _ in 0..if levitated { 50 } else { 1 } {
+            let part = self.girder.as_deref_mut().expect("a girder");
+            let under = part.lanes.under(self.t, &part.g);
+            let down = if levitated {
+                let f = self.ev.forces_on(&part.lanes, &under, self.t, &self.x);
+                std::array::from_fn(|i| -f.down_force_n[i])
+            } else {
+                [share_n; MAGNETS]
+            };
+            part.lanes
+                .settle(&under, &down, &[0.0; MAGNETS], &mut part.g);
+            let settled = part.lanes.under(self.t, &part.g);
+            let mean_m = settled.rail_m[..MAGNETS].iter().sum::<f64>() / MAGNETS as f64;
+            self.x[VERTICAL] = heave_at_rest + mean_m;
+            if levitated {
+                self.refresh_forces();
+                self.settle_flexible_modes();
+            }
+        }
     }
 
     /// Sets the flexible modes to their static deflection under the present
@@ -369,9 +438,21 @@ impl Plant {
     fn settle_flexible_modes(&mut self) {
         for _ in 0..50 {
             let ev = &self.ev;
-            let forces = ev.forces(self.t, &self.x);
+            let forces = match self.girder.as_deref() {
+                None => ev.forces(self.t, &self.x),
+                Some(part) => ev.forces_on(
+                    &part.lanes,
+                    &part.lanes.under(self.t, &part.g),
+                    self.t,
+                    &self.x,
+                ),
+            };
             let mut dx = StateVec::default();
-            ev.mechanics(self.t, &self.x, &forces, &mut dx);
+            let under = self.girder.as_deref().map_or(Under::default(), |p| p.under);
+            match self.girder.as_deref() {
+                None => ev.mechanics::<Rigid>(self.t, &self.x, &forces, &(), &mut dx),
+                Some(_) => ev.mechanics::<GirderLanes>(self.t, &self.x, &forces, &under, &mut dx),
+            }
             for k in 0..self.ev.model.modes {
                 let w2 = self.ev.model.mode_omega_rad_s[k].powi(2);
                 self.x[MODE + k] += dx[VERTICAL_RATE + MODE + k] / w2;
@@ -443,19 +524,23 @@ impl Plant {
 
     /// Advances the plant by one control period.
     pub fn advance(&mut self) {
-        vectorized(Advance(self));
+        if self.girder.is_some() {
+            vectorized(Advance::<GirderLanes>(self, std::marker::PhantomData));
+        } else {
+            vectorized(Advance::<Rigid>(self, std::marker::PhantomData));
+        }
     }
 
     #[inline(always)]
-    fn advance_with<T: Tier>(&mut self) {
+    fn advance_with<T: Tier, R: Rail>(&mut self) {
         for _ in 0..self.ev.config.substeps {
-            self.rk4_step::<T>(self.ev.step_s);
+            self.rk4_step::<T, R>(self.ev.step_s);
         }
         self.stepped();
     }
 
     #[inline(always)]
-    fn rk4_step<T: Tier>(&mut self, h: f64) {
+    fn rk4_step<T: Tier, R: Rail>(&mut self, h: f64) {
         let t = self.t;
         let x0 = self.x;
         self.ev.drive = self.coil_drive();
@@ -470,28 +555,41 @@ impl Plant {
             StateVec::default(),
             StateVec::default(),
         );
-        let mut stage = |t, x: &StateVec, out: &mut StateVec, end| {
-            let work = Stage {
-                ev: &self.ev,
-                t,
-                x,
-                x0: &x0,
-                h,
-                k1: &k1,
-                middle: &mut middle,
-                out,
-                end,
-            };
-            // SAFETY: the callers run in tier `T` (Advance).
-            unsafe { T::run(work) }
-        };
-        stage(t + 0.5 * h, &x1, &mut x2, StageEnd::Second);
-        stage(t + 0.5 * h, &x2, &mut x3, StageEnd::Third);
+        let Self {
+            ev,
+            now,
+            sensed,
+            x,
+            girder,
+            ..
+        } = self;
+        let ev = &*ev;
+        let mut rail = R::start_step(R::part(girder), h);
+        macro_rules! stage {
+            ($t:expr, $x:expr, $out:expr, $end:expr, $n:expr) => {{
+                let work = Stage::<R> {
+                    ev,
+                    t: $t,
+                    x: $x,
+                    x0: &x0,
+                    h,
+                    k1: &k1,
+                    middle: &mut middle,
+                    out: $out,
+                    end: $end,
+                    rail: R::stage(&mut rail, $n),
+                };
+                // SAFETY: the callers run in tier `T` (Advance).
+                unsafe { T::run(work) }
+            }};
+        }
+        stage!(t + 0.5 * h, &x1, &mut x2, StageEnd::Second, 1);
+        stage!(t + 0.5 * h, &x2, &mut x3, StageEnd::Third, 2);
         // The last stage also ends the step (Evaluator::end_of_step) and
         // evaluates the model there, into `now` (the next step's first
         // stage) and `sensed`.
-        let last = StageEnd::Last(&mut self.now, &mut self.sensed);
-        stage(t + h, &x3, &mut self.x, last);
+        stage!(t + h, &x3, x, StageEnd::Last(now, sensed), 3);
+        R::end_step(rail, t + h);
         self.t = t + h;
         self.refresh_anchors();
     }
@@ -501,7 +599,13 @@ impl Plant {
     /// baseline tier: at the start, and when a fault or an ideal current
     /// source changes the state.
     fn refresh_forces(&mut self) {
-        self.now = self.ev.evaluate(self.t, &self.x);
+        match self.girder.as_deref_mut() {
+            None => self.now = self.ev.evaluate(self.t, &self.x),
+            Some(part) => {
+                let (e, dg, under) = self.ev.evaluate_on(&part.lanes, self.t, &self.x, &part.g);
+                (self.now, part.dg, part.under) = (e, dg, under);
+            }
+        }
         self.refresh_anchors();
     }
 
@@ -509,7 +613,12 @@ impl Plant {
     /// opened): its forces, what the sensors see, and the step's bookkeeping.
     fn changed_outside_a_step(&mut self) {
         self.refresh_forces();
-        self.sensed = self.ev.sensed(&self.x, &self.now);
+        self.sensed = match self.girder.as_deref() {
+            None => self.ev.sensed(&self.x, &self.now),
+            Some(part) => self
+                .ev
+                .sensed_on(&part.lanes, &part.under, &self.x, &self.now),
+        };
         self.stepped();
     }
 
@@ -616,6 +725,10 @@ impl Plant {
             acceleration: Self::coords(dx, true),
             rail_m: d.rail_m(t).0,
             wind_force_n: d.wind_force_n(t),
+            girder: self
+                .girder
+                .as_deref()
+                .map(|part| GirderTruth::new(&part.lanes, t, &part.g, &part.under)),
             magnets: std::array::from_fn(|i| MagnetTruth {
                 gap_m: f.gap_m[i],
                 gap_rate_m_s: f.gap_rate_m_s[i],
@@ -662,16 +775,19 @@ impl Evaluator {
     /// and offset rate in state `x` at time `t` (the rail displaced by the gap
     /// variation): the output matrix of Eq. 4.10 / 4.18 applied to the coordinates.
     #[inline(always)]
-    fn stations_at(&self, t: f64, x: &StateVec) -> Stations {
+    fn stations_at<R: Rail>(&self, t: f64, x: &StateVec, under: &R::Under) -> Stations {
         let l = &self.layout;
         let (rail_m, rail_rate) = self.config.disturbances.rail_m(t);
         let mut s = Stations::default();
         for i in 0..LANES {
             let xi = l.x_m[i];
-            s.gap_m[i] = l.vertical(x, VERTICAL, i, rail_m);
-            s.gap_rate_m_s[i] = l.vertical(x, VERTICAL_RATE, i, rail_rate);
-            s.lateral_offset_m[i] = x[YAW].mul_add(xi, x[LATERAL] + l.stagger_m[i]);
-            s.lateral_rate_m_s[i] = x[YAW_RATE].mul_add(xi, x[LATERAL_RATE]);
+            s.gap_m[i] = l.vertical(x, VERTICAL, i, R::vertical(under, i, rail_m));
+            s.gap_rate_m_s[i] =
+                l.vertical(x, VERTICAL_RATE, i, R::vertical_rate(under, i, rail_rate));
+            s.lateral_offset_m[i] =
+                R::lateral(under, i, x[YAW].mul_add(xi, x[LATERAL] + l.stagger_m[i]));
+            s.lateral_rate_m_s[i] =
+                R::lateral_rate(under, i, x[YAW_RATE].mul_add(xi, x[LATERAL_RATE]));
         }
         s
     }
@@ -680,7 +796,14 @@ impl Evaluator {
     /// saturation, eddy damping, contacts (the coil comes in `derivative`).
     #[inline(always)]
     fn forces(&self, t: f64, x: &StateVec) -> Forces {
-        self.laws(x, &self.stations_at(t, x))
+        self.laws(x, &self.stations_at::<Rigid>(t, x, &()))
+    }
+
+    /// [`Self::forces`] under the rail of a girder.
+    #[inline(always)]
+    fn forces_on(&self, lanes: &GirderLanes, under: &Under, t: f64, x: &StateVec) -> Forces {
+        let _ = lanes;
+        self.laws(x, &self.stations_at::<GirderLanes>(t, x, under))
     }
 
     /// The forces of [`Self::forces`] at stations already worked out.
@@ -794,6 +917,21 @@ impl Evaluator {
         (voltage, rate)
     }
 
+    /// [`Self::sensed`] on a girder: the lasers read the bogie's place
+    /// relative to the rails that moved sideways under it.
+    #[inline(always)]
+    fn sensed_on(
+        &self,
+        lanes: &GirderLanes,
+        under: &Under,
+        x: &StateVec,
+        e: &Evaluation,
+    ) -> SensedState {
+        let mut s = self.sensed(x, e);
+        (s.lateral_m, s.yaw_rad) = lanes.relative_lateral(under, x[LATERAL], x[YAW]);
+        s
+    }
+
     /// What the sensors see in state `x`, evaluated as `e`.
     #[inline(always)]
     fn sensed(&self, x: &StateVec, e: &Evaluation) -> SensedState {
@@ -851,20 +989,42 @@ impl Evaluator {
     /// under the present step's [`CoilDrive`]. Each RK4 step takes four.
     #[inline(always)]
     fn evaluate(&self, t: f64, x: &StateVec) -> Evaluation {
+        self.evaluate_on(&Rigid, t, x, &()).0
+    }
+
+    /// [`Self::evaluate`] on rail `rail` in its state `g`: also the rail's
+    /// rates and what it is under the stations.
+    #[inline(always)]
+    fn evaluate_on<R: Rail>(
+        &self,
+        rail: &R,
+        t: f64,
+        x: &StateVec,
+        g: &R::State,
+    ) -> (Evaluation, R::State, R::Under) {
         // Built in place in a local (which nothing else can reach, so the
         // loops writing it vectorize), returned straight into the caller's.
-        let forces = self.forces(t, x);
+        let under = rail.under(t, g);
+        let forces = self.laws(x, &self.stations_at::<R>(t, x, &under));
         let mut dx = StateVec::default();
-        self.mechanics(t, x, &forces, &mut dx);
+        self.mechanics::<R>(t, x, &forces, &under, &mut dx);
         dx[CURRENT..CURRENT + LANES].copy_from_slice(&self.coils(&forces).1);
-        Evaluation { forces, dx }
+        let dg = rail.rates(g, &under, &forces);
+        (Evaluation { forces, dx }, dg, under)
     }
 
     /// The rates and accelerations of the coordinates (the derivative but
     /// for the coil currents) at time `t` given the magnets' forces there,
     /// written into `dx` (its coil part left as it was).
     #[inline(always)]
-    fn mechanics(&self, t: f64, x: &StateVec, f: &Forces, dx: &mut StateVec) {
+    fn mechanics<R: Rail>(
+        &self,
+        t: f64,
+        x: &StateVec,
+        f: &Forces,
+        under: &R::Under,
+        dx: &mut StateVec,
+    ) {
         let m = &self.model;
         let d = &self.config.disturbances;
         let payload_kg = d.payload_kg(t);
@@ -889,7 +1049,8 @@ impl Evaluator {
             *total = f.lateral_n[i] + f.skid_friction_n[i];
         }
         let x_m = &m.magnet_x_m;
-        let lateral_f = ((fl[0] + fl[1]) + (fl[2] + fl[3])) + ((fl[4] + fl[5]) + d.wind_force_n(t));
+        let wind_n = R::wind_n(under, d.wind_force_n(t));
+        let lateral_f = ((fl[0] + fl[1]) + (fl[2] + fl[3])) + ((fl[4] + fl[5]) + wind_n);
         let yaw_t = (x_m[0].mul_add(fl[0], x_m[1] * fl[1]) + x_m[2].mul_add(fl[2], x_m[3] * fl[3]))
             + x_m[4].mul_add(fl[4], x_m[5] * fl[5]);
         let inv_mass = self.inv_mass[usize::from(payload_kg != 0.0)];
@@ -919,14 +1080,306 @@ impl Evaluator {
     }
 }
 
-/// One control period of the plant, as hot-path work.
-struct Advance<'a>(&'a mut Plant);
+/// The rail the stations are measured from: the bench's rigid rail (moved
+/// only by the gap variation) or the girder (girder.rs), with its own state
+/// integrated in the same RK4 steps. The rigid rail has no state and adds
+/// no work: the plant without a girder runs the code it ran before the
+/// girder came, to the bit.
+trait Rail: Sized {
+    /// The rail's own state, and its rate (the girder's modes).
+    type State: Copy;
+    /// What an evaluation makes of the rail under the stations.
+    type Under: Copy + Default;
+    /// The plant's part that holds the rail's state (the girder's).
+    type Part<'a>;
+    /// One step's states of the rail (RK4's stages).
+    type Step<'a>;
+    /// What one stage reads and writes of them.
+    type Stage<'a>;
 
-impl HotPath for Advance<'_> {
+    fn part(girder: &mut Option<Box<GirderPart>>) -> Self::Part<'_>;
+    fn start_step<'a>(part: Self::Part<'a>, h: f64) -> Self::Step<'a>;
+    /// Stage `n` (1, 2, 3: the second, third and last) of the step.
+    fn stage<'s>(step: &'s mut Self::Step<'_>, n: usize) -> Self::Stage<'s>;
+    fn end_step(step: Self::Step<'_>, t: f64);
+    /// The rail and its state a stage evaluates the model at.
+    fn stage_state<'s>(stage: &'s Self::Stage<'_>) -> (&'s Self, &'s Self::State);
+    /// The second stage's rate `k2`: kept, and the third stage's state written out.
+    fn second(stage: Self::Stage<'_>, h: f64, k: &Self::State);
+    /// The third's `k3`: added to `k2`, and the last stage's state written out.
+    fn third(stage: Self::Stage<'_>, h: f64, k: &Self::State);
+    /// The last's `k4`: the step's end, its evaluation at the bogie's end
+    /// state `end` (returned; the rail's kept) and what the sensors see there.
+    fn finish(
+        stage: Self::Stage<'_>,
+        ev: &Evaluator,
+        t: f64,
+        h: f64,
+        k: &Self::State,
+        end: &StateVec,
+        sensed: &mut SensedState,
+    ) -> Evaluation;
+
+    fn under(&self, t: f64, g: &Self::State) -> Self::Under;
+    /// Station i's rail, down, given the gap variation's `rail_m`.
+    fn vertical(under: &Self::Under, i: usize, rail_m: f64) -> f64;
+    fn vertical_rate(under: &Self::Under, i: usize, rail_rate_m_s: f64) -> f64;
+    /// Station i's offset from its rail's centre line, given it from the rail at rest.
+    fn lateral(under: &Self::Under, i: usize, offset_m: f64) -> f64;
+    fn lateral_rate(under: &Self::Under, i: usize, rate_m_s: f64) -> f64;
+    /// The lateral force on the bogie besides its magnets', given the gust's.
+    fn wind_n(under: &Self::Under, gust_n: f64) -> f64;
+    /// The rail's rates under the magnets' forces `f`.
+    fn rates(&self, g: &Self::State, under: &Self::Under, f: &Forces) -> Self::State;
+}
+
+/// The bench's rail: rigid, still but for the gap variation.
+struct Rigid;
+
+impl Rail for Rigid {
+    type State = ();
+    type Under = ();
+    type Part<'a> = ();
+    type Step<'a> = ();
+    type Stage<'a> = ();
+
+    #[inline(always)]
+    fn part(_: &mut Option<Box<GirderPart>>) {}
+    #[inline(always)]
+    fn start_step<'a>(_: Self::Part<'a>, _: f64) -> Self::Step<'a> {}
+    #[inline(always)]
+    fn stage(_: &mut (), _: usize) {}
+    #[inline(always)]
+    fn end_step(_: (), _: f64) {}
+    #[inline(always)]
+    fn stage_state<'s>(_: &'s ()) -> (&'s Self, &'s ()) {
+        (&Rigid, &())
+    }
+    #[inline(always)]
+    fn second(_: (), _: f64, _: &()) {}
+    #[inline(always)]
+    fn third(_: (), _: f64, _: &()) {}
+    #[inline(always)]
+    fn finish(
+        _: (),
+        ev: &Evaluator,
+        t: f64,
+        _: f64,
+        _: &(),
+        end: &StateVec,
+        sensed: &mut SensedState,
+    ) -> Evaluation {
+        let at_end = ev.evaluate(t, end);
+        *sensed = ev.sensed(end, &at_end);
+        at_end
+    }
+    #[inline(always)]
+    fn under(&self, _: f64, _: &()) {}
+    #[inline(always)]
+    fn vertical(_: &(), _: usize, rail_m: f64) -> f64 {
+        rail_m
+    }
+    #[inline(always)]
+    fn vertical_rate(_: &(), _: usize, rail_rate_m_s: f64) -> f64 {
+        rail_rate_m_s
+    }
+    #[inline(always)]
+    fn lateral(_: &(), _: usize, offset_m: f64) -> f64 {
+        offset_m
+    }
+    #[inline(always)]
+    fn lateral_rate(_: &(), _: usize, rate_m_s: f64) -> f64 {
+        rate_m_s
+    }
+    #[inline(always)]
+    fn wind_n(_: &(), gust_n: f64) -> f64 {
+        gust_n
+    }
+    #[inline(always)]
+    fn rates(&self, _: &(), _: &(), _: &Forces) {}
+}
+
+/// One RK4 step of the girder's state: its start and rates there (`k1`),
+/// the stages' states, and `k2 + k3`.
+struct GirderStep<'a> {
+    part: &'a mut GirderPart,
+    g0: GirderVec,
+    k1: GirderVec,
+    g1: GirderVec,
+    g2: GirderVec,
+    g3: GirderVec,
+    middle: GirderVec,
+}
+
+/// What a girder stage reads (`g`) and writes (`out`; the last stage also
+/// the rates and the rail at the step's end).
+struct GirderStage<'a> {
+    lanes: &'a GirderLanes,
+    g: &'a GirderVec,
+    g0: &'a GirderVec,
+    k1: &'a GirderVec,
+    middle: &'a mut GirderVec,
+    out: &'a mut GirderVec,
+    at_end: Option<(&'a mut GirderVec, &'a mut Under)>,
+}
+
+#[inline(always)]
+fn girder_axpy(x: &GirderVec, a: f64, k: &GirderVec) -> GirderVec {
+    let mut out = GirderVec::ZERO;
+    for j in 0..out.len() {
+        out[j] = a.mul_add(k[j], x[j]);
+    }
+    out
+}
+
+impl Rail for GirderLanes {
+    type State = GirderVec;
+    type Under = Under;
+    type Part<'a> = &'a mut GirderPart;
+    type Step<'a> = GirderStep<'a>;
+    type Stage<'a> = GirderStage<'a>;
+
+    #[inline(always)]
+    fn part(girder: &mut Option<Box<GirderPart>>) -> &mut GirderPart {
+        girder.as_deref_mut().expect("the girder's plant")
+    }
+    #[inline(always)]
+    fn start_step<'a>(part: Self::Part<'a>, h: f64) -> Self::Step<'a> {
+        let (g0, k1) = (part.g, part.dg);
+        GirderStep {
+            g1: girder_axpy(&g0, 0.5 * h, &k1),
+            part,
+            g0,
+            k1,
+            g2: GirderVec::ZERO,
+            g3: GirderVec::ZERO,
+            middle: GirderVec::ZERO,
+        }
+    }
+    #[inline(always)]
+    fn stage<'s>(step: &'s mut GirderStep<'_>, n: usize) -> GirderStage<'s> {
+        let GirderStep {
+            part,
+            g0,
+            k1,
+            g1,
+            g2,
+            g3,
+            middle,
+        } = step;
+        let GirderPart {
+            lanes,
+            g,
+            dg,
+            under,
+            ..
+        } = &mut **part;
+        let (from, out, at_end) = match n {
+            1 => (&*g1, g2, None),
+            2 => (&*g2, g3, None),
+            _ => (&*g3, g, Some((dg, under))),
+        };
+        GirderStage {
+            lanes,
+            g: from,
+            g0,
+            k1,
+            middle,
+            out,
+            at_end,
+        }
+    }
+    #[inline(always)]
+    fn end_step(step: GirderStep<'_>, t: f64) {
+        let part = step.part;
+        let front = part.lanes.front_beam(t);
+        if front != part.front_beam {
+            GirderLanes::clear_slot(front, &mut part.g, &mut part.dg);
+            part.front_beam = front;
+        }
+    }
+    #[inline(always)]
+    fn stage_state<'s>(stage: &'s GirderStage<'_>) -> (&'s Self, &'s GirderVec) {
+        (stage.lanes, stage.g)
+    }
+    #[inline(always)]
+    fn second(stage: GirderStage<'_>, h: f64, k: &GirderVec) {
+        *stage.middle = *k;
+        *stage.out = girder_axpy(stage.g0, 0.5 * h, k);
+    }
+    #[inline(always)]
+    fn third(stage: GirderStage<'_>, h: f64, k: &GirderVec) {
+        for j in 0..k.len() {
+            stage.middle[j] += k[j];
+        }
+        *stage.out = girder_axpy(stage.g0, h, k);
+    }
+    #[inline(always)]
+    fn finish(
+        stage: GirderStage<'_>,
+        ev: &Evaluator,
+        t: f64,
+        h: f64,
+        k: &GirderVec,
+        end: &StateVec,
+        sensed: &mut SensedState,
+    ) -> Evaluation {
+        let mut g = GirderVec::ZERO;
+        for j in 0..g.len() {
+            g[j] = (h / 6.0).mul_add((stage.k1[j] + k[j]) + 2.0 * stage.middle[j], stage.g0[j]);
+        }
+        let (at_end, dg, under) = ev.evaluate_on(stage.lanes, t, end, &g);
+        *sensed = ev.sensed_on(stage.lanes, &under, end, &at_end);
+        *stage.out = g;
+        if let Some((rates, rail)) = stage.at_end {
+            (*rates, *rail) = (dg, under);
+        }
+        at_end
+    }
+    #[inline(always)]
+    fn under(&self, t: f64, g: &GirderVec) -> Under {
+        GirderLanes::under(self, t, g)
+    }
+    #[inline(always)]
+    fn vertical(under: &Under, i: usize, rail_m: f64) -> f64 {
+        rail_m + under.rail_m[i]
+    }
+    #[inline(always)]
+    fn vertical_rate(under: &Under, i: usize, rail_rate_m_s: f64) -> f64 {
+        rail_rate_m_s + under.rail_rate_m_s[i]
+    }
+    #[inline(always)]
+    fn lateral(under: &Under, i: usize, offset_m: f64) -> f64 {
+        offset_m - under.lateral_m[i]
+    }
+    #[inline(always)]
+    fn lateral_rate(under: &Under, i: usize, rate_m_s: f64) -> f64 {
+        rate_m_s - under.lateral_rate_m_s[i]
+    }
+    #[inline(always)]
+    fn wind_n(under: &Under, gust_n: f64) -> f64 {
+        gust_n + under.crosswind_n
+    }
+    #[inline(always)]
+    fn rates(&self, g: &GirderVec, under: &Under, f: &Forces) -> GirderVec {
+        // The magnets' loads on the rail: the reactions of the forces on the bogie.
+        let down: [f64; MAGNETS] = std::array::from_fn(|i| -f.down_force_n[i]);
+        let side: [f64; MAGNETS] =
+            std::array::from_fn(|i| -(f.lateral_n[i] + f.skid_friction_n[i]));
+        let mut dg = GirderVec::ZERO;
+        GirderLanes::rates(self, g, under, &down, &side, &mut dg);
+        dg
+    }
+}
+
+/// One control period of the plant on rail `R`, as hot-path work.
+struct Advance<'a, R>(&'a mut Plant, std::marker::PhantomData<R>);
+
+impl<R: Rail> HotPath for Advance<'_, R> {
     type Output = ();
     #[inline(always)]
     fn run<T: Tier>(self) {
-        self.0.advance_with::<T>();
+        self.0.advance_with::<T, R>();
     }
 }
 
@@ -951,7 +1404,7 @@ enum StageEnd<'a> {
 /// piece's store to land first (a failed store forwarding). For the same
 /// reason the stage writes its state where it goes, and the last one works
 /// out what the sensors see from the evaluation it has just made.
-struct Stage<'a> {
+struct Stage<'a, R: Rail> {
     ev: &'a Evaluator,
     t: f64,
     x: &'a StateVec,
@@ -966,20 +1419,26 @@ struct Stage<'a> {
     /// than its pieces were written).
     out: &'a mut StateVec,
     end: StageEnd<'a>,
+    /// The rail's part of the stage (nothing for the rigid rail).
+    rail: R::Stage<'a>,
 }
 
-impl HotPath for Stage<'_> {
+impl<R: Rail> HotPath for Stage<'_, R> {
     type Output = ();
     #[inline(always)]
     fn run<T: Tier>(self) {
-        let k = self.ev.evaluate(self.t, self.x).dx;
+        let (rail, g) = R::stage_state(&self.rail);
+        let (e, kg, _) = self.ev.evaluate_on(rail, self.t, self.x, g);
+        let k = e.dx;
         let (x0, h, middle, out) = (self.x0, self.h, self.middle, self.out);
         match self.end {
             StageEnd::Second => {
+                R::second(self.rail, h, &kg);
                 *middle = k;
                 *out = axpy(x0, 0.5 * h, &k);
             }
             StageEnd::Third => {
+                R::third(self.rail, h, &kg);
                 // Summed into a local too (see Last).
                 let mut sum = StateVec::default();
                 for j in 0..NX {
@@ -998,8 +1457,7 @@ impl HotPath for Stage<'_> {
                     end[j] = (h / 6.0).mul_add((self.k1[j] + k[j]) + 2.0 * middle[j], x0[j]);
                 }
                 self.ev.end_of_step(self.t, x0, &mut end);
-                let at_end = self.ev.evaluate(self.t, &end);
-                *sensed = self.ev.sensed(&end, &at_end);
+                let at_end = R::finish(self.rail, self.ev, self.t, h, &kg, &end, sensed);
                 *out = end;
                 *now = at_end;
             }

@@ -9,8 +9,10 @@ use maglev_calibration::{parse_toml, BogieParams, Checker, FileError};
 use serde::{Deserialize, Serialize};
 
 use crate::disturbance::Disturbances;
+use crate::girder::{GirderTruth, MAX_GIRDER_HEAVE_MODES, MAX_GIRDER_SIDE_MODES};
 use crate::model::{BogieModel, StaggerLayout, MAGNETS};
 use crate::plant::{Drive, InitialState, Plant, PlantConfig, PlantInputs};
+use crate::track::TrackConfig;
 
 /// One change of the inputs at a given time.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,6 +48,10 @@ pub struct Scenario {
     pub inputs: Vec<InputStep>,
     #[serde(default)]
     pub disturbances: Disturbances,
+    /// The bogie runs along the girder (chapter 5): its speed, how far, and
+    /// the track's options. Without it the rail is the bench's, rigid.
+    #[serde(default)]
+    pub track: Option<TrackConfig>,
 }
 
 impl Scenario {
@@ -91,6 +97,9 @@ impl Scenario {
                 );
             }
         }
+        if let Some(track) = &self.track {
+            track.check(&mut c, "track");
+        }
         if let InitialState::Levitated { gap_m, .. } = self.initial {
             c.require(
                 gap_m > 0.0 && gap_m.is_finite(),
@@ -103,7 +112,37 @@ impl Scenario {
     }
 }
 
-/// The CSV header: unit-suffixed names.
+/// The CSV header: unit-suffixed names; on a girder, its columns after the
+/// bogie's (see README.md, "On the girder").
+pub fn csv_header_for(scenario: &Scenario) -> String {
+    let mut header = csv_header();
+    if let Some(track) = &scenario.track {
+        header.push_str(",position_m,speed_m_s,beam");
+        for slot in ["even", "odd"] {
+            for n in 1..=MAX_GIRDER_HEAVE_MODES {
+                header.push_str(&format!(",{slot}_heave_{n}_m_sqrt_m"));
+            }
+            if track.roll_lateral {
+                for n in 1..=MAX_GIRDER_SIDE_MODES {
+                    header.push_str(&format!(",{slot}_lateral_{n}_m_sqrt_m"));
+                }
+                for n in 1..=MAX_GIRDER_SIDE_MODES {
+                    header.push_str(&format!(",{slot}_roll_{n}_rad_sqrt_m"));
+                }
+            }
+        }
+        for name in ["deflection", "rail"] {
+            header.extend((1..=MAGNETS).map(|i| format!(",{name}_{i}_m")));
+        }
+        if track.roll_lateral {
+            header.extend((1..=MAGNETS).map(|i| format!(",rail_lateral_{i}_m")));
+            header.push_str(",crosswind_n");
+        }
+    }
+    header
+}
+
+/// The CSV header of the bogie's columns: unit-suffixed names.
 pub fn csv_header() -> String {
     let mut cols: Vec<String> = [
         "time_s",
@@ -146,10 +185,13 @@ pub fn run_open_loop(
             substeps: scenario.substeps,
             period_s,
             initial: scenario.initial,
-            disturbances: scenario.disturbances,
+            disturbances: Disturbances {
+                track: scenario.track,
+                ..scenario.disturbances
+            },
         },
     );
-    writeln!(out, "{}", csv_header())?;
+    writeln!(out, "{}", csv_header_for(scenario))?;
     let periods = (scenario.duration_s / period_s).round() as u64;
     let every = ((1.0 / scenario.output_rate_hz) / period_s)
         .round()
@@ -169,7 +211,7 @@ pub fn run_open_loop(
             next_step += 1;
         }
         if k % every == 0 {
-            write_row(out, &plant)?;
+            write_row(out, &plant, scenario.track.as_ref())?;
             rows += 1;
         }
         if k < periods {
@@ -179,7 +221,11 @@ pub fn run_open_loop(
     Ok(rows)
 }
 
-fn write_row(out: &mut impl Write, plant: &Plant) -> std::io::Result<()> {
+fn write_row(
+    out: &mut impl Write,
+    plant: &Plant,
+    track: Option<&TrackConfig>,
+) -> std::io::Result<()> {
     let t = plant.truth();
     let p = &t.position;
     write!(
@@ -203,5 +249,33 @@ fn write_row(out: &mut impl Write, plant: &Plant) -> std::io::Result<()> {
         write!(out, ",{:e}", m.flux_density_t)?;
     }
     let contacts: u32 = plant.contacts().rail_contacts.iter().sum();
-    writeln!(out, ",{contacts}")
+    write!(out, ",{contacts}")?;
+    if let (Some(track), Some(g)) = (track, &t.girder) {
+        write_girder(out, g, track.roll_lateral)?;
+    }
+    writeln!(out)
+}
+
+fn write_girder(out: &mut impl Write, g: &GirderTruth, roll_lateral: bool) -> std::io::Result<()> {
+    write!(out, ",{:.6},{},{}", g.position_m, g.speed_m_s, g.beam)?;
+    for slot in 0..2 {
+        for q in &g.heave[slot] {
+            write!(out, ",{q:e}")?;
+        }
+        if roll_lateral {
+            for q in &g.side[slot] {
+                write!(out, ",{q:e}")?;
+            }
+        }
+    }
+    for v in g.deflection_m.iter().chain(&g.rail_m) {
+        write!(out, ",{v:e}")?;
+    }
+    if roll_lateral {
+        for v in &g.rail_lateral_m {
+            write!(out, ",{v:e}")?;
+        }
+        write!(out, ",{:e}", g.crosswind_n)?;
+    }
+    Ok(())
 }
