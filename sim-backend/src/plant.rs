@@ -1677,30 +1677,62 @@ mod tests {
         assert!(plant.truth().position.lateral.abs() > 1e-5);
     }
 
-    #[test]
-    fn every_tier_steps_as_the_portable_build_bit_for_bit() {
+    /// One control period in `tier` (None: the CPU lacks it), and in the
+    /// portable build, on the plant's own rail.
+    fn step_in(tier: TierId, plant: &mut Plant) -> Option<()> {
+        if plant.girder.is_some() {
+            tier.run(Advance::<GirderLanes>(plant, std::marker::PhantomData))
+        } else {
+            tier.run(Advance::<Rigid>(plant, std::marker::PhantomData))
+        }
+    }
+
+    fn step_portably(plant: &mut Plant) {
+        if plant.girder.is_some() {
+            plant.advance_with::<crate::isa::Portable, GirderLanes>();
+        } else {
+            plant.advance_with::<crate::isa::Portable, Rigid>();
+        }
+    }
+
+    fn every_tier_steps_as_the_portable_build(make: fn() -> Plant) {
         for tier in TierId::ALL {
-            let (mut tiered, mut portable) = (busy_plant(), busy_plant());
+            let (mut tiered, mut portable) = (make(), make());
             for step in 0..2000 {
-                if tier.run(Advance(&mut tiered)).is_none() {
+                if step_in(tier, &mut tiered).is_none() {
                     eprintln!("this CPU lacks {tier:?}: not compared");
                     break;
                 }
-                portable.advance_with::<crate::isa::Portable>();
+                step_portably(&mut portable);
                 let (a, b) = (tiered.truth(), portable.truth());
                 let bits = |t: &Truth| -> Vec<u64> {
+                    let girder = t.girder.map_or(vec![], |g| {
+                        g.heave[0]
+                            .iter()
+                            .chain(&g.side[1])
+                            .chain(&g.rail_m)
+                            .chain(&g.rail_lateral_m)
+                            .copied()
+                            .collect()
+                    });
                     t.magnets
                         .iter()
                         .flat_map(|m| {
                             [m.gap_m, m.current_a, m.force_z_n, m.force_y_n, m.accel_m_s2]
                         })
                         .chain([t.position.heave, t.position.lateral, t.position.modal[0]])
+                        .chain(girder)
                         .map(f64::to_bits)
                         .collect()
                 };
                 assert_eq!(bits(a), bits(b), "{tier:?} parts at step {step}");
             }
         }
+    }
+
+    #[test]
+    fn every_tier_steps_as_the_portable_build_bit_for_bit() {
+        every_tier_steps_as_the_portable_build(busy_plant);
         let mut dispatched = busy_plant();
         for _ in 0..2000 {
             dispatched.advance();
@@ -1709,5 +1741,53 @@ mod tests {
         let end = dispatched.truth();
         assert!((end.magnets[0].current_a - 12.6).abs() > 0.1);
         assert!(end.magnets[5].current_a < 12.6);
+    }
+
+    /// The busy plant running along the girder with every option of the
+    /// track: roll and lateral modes, joints, roughness, crosswind.
+    fn busy_plant_on_a_girder() -> Plant {
+        let p = BogieParams::odu_bogie().expect("parameter file");
+        let mut plant = busy_plant();
+        let mut config = plant.config().clone();
+        config.disturbances.track = Some(crate::track::TrackConfig {
+            speed_m_s: 30.0,
+            spans: 2,
+            start_s: 0.0,
+            roll_lateral: true,
+            joint_misalignment: true,
+            roughness: Some(crate::track::Roughness {
+                class: crate::track::Iso8608Class::A,
+                scale: 0.01,
+            }),
+            crosswind: Some(crate::track::Crosswind {
+                mean_n: 200.0,
+                rms_n: 100.0,
+                correlation_length_m: 20.0,
+            }),
+            seed: 5,
+        });
+        let inputs = *plant.inputs();
+        plant = Plant::new(
+            BogieModel::new(&p, StaggerLayout::Staggered).expect("model"),
+            config,
+        );
+        plant.set_inputs(&inputs);
+        plant
+    }
+
+    #[test]
+    fn every_tier_steps_as_the_portable_build_bit_for_bit_on_the_girder() {
+        every_tier_steps_as_the_portable_build(busy_plant_on_a_girder);
+        let mut plant = busy_plant_on_a_girder();
+        for _ in 0..2000 {
+            plant.advance();
+        }
+        // It moved along the track and bent the girder sideways and down.
+        let g = plant.truth().girder.expect("on a girder");
+        assert!((g.position_m - 6.0).abs() < 1e-9, "{}", g.position_m);
+        assert!(
+            g.deflection_m[2].abs() > 1e-4 && g.rail_lateral_m[2].abs() > 1e-9,
+            "{g:?}"
+        );
     }
 }
