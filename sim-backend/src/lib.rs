@@ -14,6 +14,7 @@ pub mod model;
 pub mod noise;
 pub mod plant;
 pub mod remote;
+pub mod ride_quality;
 pub mod scenario;
 pub mod sensors;
 pub mod sim_daq;
