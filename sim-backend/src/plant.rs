@@ -1752,6 +1752,7 @@ mod tests {
         config.disturbances.track = Some(crate::track::TrackConfig {
             speed_m_s: 30.0,
             spans: 2,
+            start_m: 0.0,
             start_s: 0.0,
             roll_lateral: true,
             joint_misalignment: true,

@@ -26,9 +26,12 @@ pub struct TrackConfig {
     pub speed_m_s: f64,
     /// How many spans it runs over; then it stops (over joint `spans`, a column).
     pub spans: u32,
-    /// When it starts to move (plant time, s); before, it stands at `s = 0`,
-    /// its centre of gravity over joint 0. Procedures set it from the hold's
-    /// planned start and their `[track] start_s`.
+    /// Where its centre of gravity stands before it moves (m; 0: over
+    /// joint 0, a column; `P / 2`: at mid-span of beam 0).
+    #[serde(default)]
+    pub start_m: f64,
+    /// When it starts to move (plant time, s). Procedures set it from the
+    /// hold's planned start and their `[track] start_s`.
     #[serde(default)]
     pub start_s: f64,
     /// Sec. 6.2: the girder's lateral and roll modes as well as its heave modes.
@@ -129,7 +132,7 @@ impl TrackConfig {
         let tau = t - self.start_s;
         let moving = tau > 0.0 && tau < run_s;
         (
-            self.speed_m_s * tau.clamp(0.0, run_s),
+            self.speed_m_s.mul_add(tau.clamp(0.0, run_s), self.start_m),
             if moving { self.speed_m_s } else { 0.0 },
         )
     }
@@ -150,6 +153,12 @@ impl TrackConfig {
             &format!("must be from 1 to {MAX_SPANS}"),
         );
         c.non_negative(&f("start_s"), self.start_s);
+        c.require(
+            self.start_m.is_finite() && self.start_m.abs() <= 1e5,
+            &f("start_m"),
+            self.start_m,
+            "must be a finite place within 100 km of joint 0",
+        );
         if let Some(r) = &self.roughness {
             c.require(
                 r.scale.is_finite() && r.scale > 0.0 && r.scale <= 1.0,
@@ -212,9 +221,9 @@ impl RailProfile {
         let period = TrackConfig::period_m(g);
         let cells_per_span = (period / PROFILE_STEP_M).ceil();
         let step_m = period / cells_per_span;
-        let first_joint = ((-MARGIN_M) / period).floor();
+        let first_joint = ((track.start_m - MARGIN_M) / period).floor();
         let start_m = first_joint * period;
-        let end_m = f64::from(track.spans) * period + MARGIN_M;
+        let end_m = track.start_m + f64::from(track.spans) * period + MARGIN_M;
         let spans = ((end_m - start_m) / period).ceil() as usize;
         let cells = spans * cells_per_span as usize;
         let mut rng = Pcg64Mcg::seed_from_u64(track.seed ^ 0x6a01_57e9);
@@ -315,8 +324,8 @@ pub struct CrosswindProfile {
 impl CrosswindProfile {
     pub fn new(g: &Girder, track: &TrackConfig) -> Option<Self> {
         let w = track.crosswind?;
-        let start_m = -MARGIN_M;
-        let end_m = f64::from(track.spans) * TrackConfig::period_m(g) + MARGIN_M;
+        let start_m = track.start_m - MARGIN_M;
+        let end_m = track.start_m + f64::from(track.spans) * TrackConfig::period_m(g) + MARGIN_M;
         let points = ((end_m - start_m) / WIND_STEP_M).ceil() as usize + 2;
         let mut rng = Pcg64Mcg::seed_from_u64(track.seed ^ 0x000c_0a57_3a1d);
         let rho = (-WIND_STEP_M / w.correlation_length_m).exp();
@@ -355,6 +364,7 @@ mod tests {
         TrackConfig {
             speed_m_s: 30.0,
             spans: 40,
+            start_m: 0.0,
             start_s: 0.0,
             roll_lateral: false,
             joint_misalignment: false,
