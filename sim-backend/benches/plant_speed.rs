@@ -20,11 +20,18 @@
 //! It also says where the time goes: the plant alone, replaying the inputs
 //! the closed-loop run gave it, the sensor chain alone on what that run's
 //! sensors saw, and the rest (the `SimDaq` glue).
+//!
+//! Then the same on the girder of chapter 5 (the bogie at 30 m/s over its
+//! spans, the heave modes of two beams; then with Sec. 6.2's lateral and
+//! roll modes, the joints, an ISO 8608 profile and a crosswind), its own
+//! closed-loop run recorded and replayed the same way, side by side with
+//! the rigid rail's (goal: at least half the rigid rail's speed).
 
 use std::time::Instant;
 
 use maglev_calibration::BogieParams;
 use maglev_drivers::{ChannelMap, CurrentCommand, Daq, InputScan, OutputFrame, SensorModels};
+use maglev_sim::track::{Crosswind, Iso8608Class, Roughness, TrackConfig};
 use maglev_sim::{
     BogieModel, Disturbances, Drive, InitialState, Pacing, Plant, PlantConfig, PlantInputs,
     SensedState, SensorChain, SensorSet, SimDaq, StaggerLayout, MAGNETS,
@@ -49,8 +56,34 @@ enum Feedback {
     TrueGaps,
 }
 
+/// The rail the bench runs on: the rigid one, or a girder track.
+type Rail = Option<TrackConfig>;
+
+/// The girder at Sec. 5.8's top speed over `spans`, heave modes only or
+/// with every option of the track.
+fn girder_track(everything: bool) -> TrackConfig {
+    TrackConfig {
+        speed_m_s: 30.0,
+        spans: 2,
+        start_m: 0.0,
+        start_s: 0.0,
+        roll_lateral: everything,
+        joint_misalignment: everything,
+        roughness: everything.then_some(Roughness {
+            class: Iso8608Class::A,
+            scale: 0.01,
+        }),
+        crosswind: everything.then_some(Crosswind {
+            mean_n: 200.0,
+            rms_n: 100.0,
+            correlation_length_m: 30.0,
+        }),
+        seed: 1,
+    }
+}
+
 /// The bogie levitated at the nominal gap on its equilibrium currents, and those currents.
-fn levitated_plant(p: &BogieParams, substeps: usize) -> (Plant, f64) {
+fn levitated_plant(p: &BogieParams, substeps: usize, rail: Rail) -> (Plant, f64) {
     let model = BogieModel::new(p, StaggerLayout::Centred).expect("model");
     let share_n = p.vehicle.mass_kg * p.vehicle.gravity_m_s2 / MAGNETS as f64;
     let i0 = model.magnet.equilibrium_current_a(share_n, p.gap.nominal_m);
@@ -65,15 +98,18 @@ fn levitated_plant(p: &BogieParams, substeps: usize) -> (Plant, f64) {
                 lateral_m: 0.0,
                 current_a: [i0; MAGNETS],
             },
-            disturbances: Disturbances::default(),
+            disturbances: Disturbances {
+                track: rail,
+                ..Disturbances::default()
+            },
         },
     );
     (plant, i0)
 }
 
 /// The levitated plant behind a lockstep `SimDaq`, and its equilibrium currents.
-fn levitated_daq(p: &BogieParams, map: &ChannelMap, substeps: usize) -> (SimDaq, f64) {
-    let (plant, i0) = levitated_plant(p, substeps);
+fn levitated_daq(p: &BogieParams, map: &ChannelMap, substeps: usize, rail: Rail) -> (SimDaq, f64) {
+    let (plant, i0) = levitated_plant(p, substeps, rail);
     let daq = SimDaq::new(
         plant,
         sensor_chain(p),
@@ -94,8 +130,9 @@ fn run(
     substeps: usize,
     feedback: Feedback,
     record: bool,
+    rail: Rail,
 ) -> Run {
-    let (mut daq, i0) = levitated_daq(p, map, substeps);
+    let (mut daq, i0) = levitated_daq(p, map, substeps, rail);
     let period_s = daq.plant().config().period_s;
     let models = SensorModels::nominal(p);
     let ix = map.index;
@@ -176,8 +213,8 @@ fn assert_took_the_recorded_path(plant: &Plant, recorded: &Run) {
 
 /// Seconds the full plant takes through `SimDaq` (scan, then write), driven
 /// by the frames `recorded`'s feedback wrote.
-fn full_plant_s(p: &BogieParams, map: &ChannelMap, recorded: &Run) -> f64 {
-    let (mut daq, _) = levitated_daq(p, map, 1);
+fn full_plant_s(p: &BogieParams, map: &ChannelMap, recorded: &Run, rail: Rail) -> f64 {
+    let (mut daq, _) = levitated_daq(p, map, 1, rail);
     let mut scan = InputScan::default();
     let start = Instant::now();
     for frame in &recorded.frames {
@@ -191,8 +228,8 @@ fn full_plant_s(p: &BogieParams, map: &ChannelMap, recorded: &Run) -> f64 {
 
 /// Seconds the plant alone takes to replay `recorded`'s inputs (as `SimDaq`
 /// steps it: advance, except before the first scan, then the new inputs).
-fn plant_alone_s(p: &BogieParams, recorded: &Run) -> f64 {
-    let (mut plant, _) = levitated_plant(p, 1);
+fn plant_alone_s(p: &BogieParams, recorded: &Run, rail: Rail) -> f64 {
+    let (mut plant, _) = levitated_plant(p, 1, rail);
     let start = Instant::now();
     for (k, inputs) in recorded.inputs.iter().enumerate() {
         if k > 0 {
@@ -274,15 +311,15 @@ fn main() {
     let map = ChannelMap::lab().expect("channel map");
     // The closed-loop run to replay (also the warm-up), then the best of
     // five of each timing (the least disturbed by the machine).
-    let recorded = run(&p, &map, 1, Feedback::Sensors, true);
-    let best_wall_s = best_of_five(|| full_plant_s(&p, &map, &recorded));
+    let recorded = run(&p, &map, 1, Feedback::Sensors, true, None);
+    let best_wall_s = best_of_five(|| full_plant_s(&p, &map, &recorded, None));
     let speed = SIMULATED_S / best_wall_s;
-    let closed_loop_s = best_of_five(|| run(&p, &map, 1, Feedback::Sensors, false).wall_s);
-    let plant_s = best_of_five(|| plant_alone_s(&p, &recorded));
+    let closed_loop_s = best_of_five(|| run(&p, &map, 1, Feedback::Sensors, false, None).wall_s);
+    let plant_s = best_of_five(|| plant_alone_s(&p, &recorded, None));
     let sensors_s = best_of_five(|| sensors_alone_s(&p, &recorded));
     let scans = SIMULATED_S * p.sensors.sample_rate_hz;
-    let coarse = run(&p, &map, 1, Feedback::TrueGaps, true);
-    let fine = run(&p, &map, 4, Feedback::TrueGaps, true);
+    let coarse = run(&p, &map, 1, Feedback::TrueGaps, true, None);
+    let fine = run(&p, &map, 4, Feedback::TrueGaps, true, None);
     let gap_dev = largest_relative_deviation(&coarse.gaps_m, &fine.gaps_m);
     let current_dev = largest_relative_deviation(&coarse.currents_a, &fine.currents_a);
     let held = coarse.gaps_m.last().map_or(0.0, |g| {
@@ -324,6 +361,45 @@ fn main() {
             "goals met"
         } else {
             "GOALS NOT MET"
+        }
+    );
+    println!("plant_speed on the girder (ch. 5) at 30 m/s, side by side with the rigid rail (goal: >= 0.5 of its speed)");
+    println!(
+        "  {:<44} {:>10} {:>10} {:>9}",
+        "rail", "full us", "plant ns", "speed"
+    );
+    println!(
+        "  {:<44} {:>10.3} {:>10.0} {:>9.2}",
+        "rigid (the figures above)",
+        best_wall_s / scans * 1e6,
+        plant_s / scans * 1e9,
+        1.0
+    );
+    let mut worst: f64 = 1.0;
+    for (name, everything) in [
+        ("girder, heave modes (Sec. 5.8)", false),
+        ("girder, all: roll, lateral, joints, ISO 8608, wind", true),
+    ] {
+        let rail = Some(girder_track(everything));
+        let recorded = run(&p, &map, 1, Feedback::Sensors, true, rail);
+        let wall_s = best_of_five(|| full_plant_s(&p, &map, &recorded, rail));
+        let alone_s = best_of_five(|| plant_alone_s(&p, &recorded, rail));
+        let ratio = best_wall_s / wall_s;
+        worst = worst.min(ratio);
+        println!(
+            "  {:<44} {:>10.3} {:>10.0} {:>9.2}",
+            name,
+            wall_s / scans * 1e6,
+            alone_s / scans * 1e9,
+            ratio
+        );
+    }
+    println!(
+        "  {}",
+        if worst >= 0.5 {
+            "girder goal met"
+        } else {
+            "GIRDER GOAL NOT MET"
         }
     );
 }

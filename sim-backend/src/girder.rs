@@ -34,6 +34,8 @@ use std::f64::consts::PI;
 use maglev_calibration::params::Girder;
 use maglev_calibration::BogieParams;
 
+use maglev_calibration::magnetics::{larger, smaller};
+
 use crate::aligned::CacheAligned;
 use crate::model::MAGNETS;
 use crate::track::{CrosswindProfile, RailProfile, TrackConfig};
@@ -163,6 +165,11 @@ impl GirderModel {
         }
     }
 
+    /// How many modes of `kind` the girder has.
+    pub fn count(&self, kind: ModeKind) -> usize {
+        self.modes.iter().filter(|m| m.kind == kind).count()
+    }
+
     /// The beam under track position `s` and the place on its flexible part.
     pub fn place(&self, s_m: f64) -> BeamPlace {
         let beam = (s_m / self.period_m).floor();
@@ -268,6 +275,12 @@ pub(crate) struct GirderLanes {
     slope_scale: f64,
     inv_pole_m: f64,
     side_modes: bool,
+    /// How many modes of each kind the girder has (loops run over these only),
+    /// and how many shapes they need.
+    heave_count: usize,
+    lateral_count: usize,
+    roll_count: usize,
+    shape_count: usize,
     /// The lanes of the front and the rear magnets (largest and smallest x).
     front_lane: usize,
     rear_lane: usize,
@@ -287,7 +300,7 @@ struct ModeRates {
 
 /// The rail under each station at one instant, and what the girder's rates
 /// need from it.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 #[repr(C, align(64))]
 pub(crate) struct Under {
     /// The rail's downward displacement under each station (girder and profile, m) and its rate.
@@ -300,11 +313,40 @@ pub(crate) struct Under {
     pub lateral_rate_m_s: [f64; LANES],
     /// `Phi[n - 1][lane]`: the pole face's mean of mode n's shape.
     shape: [[f64; LANES]; LANES],
+    /// `v dPhi/ds`: its rate as the bogie moves along.
+    slope_v: [[f64; LANES]; LANES],
     /// 1 where the station is on an even beam, else 0.
     even: [f64; LANES],
+    /// The profile's mean under each station, and its rate.
+    profile_m: [f64; LANES],
+    profile_rate_m_s: [f64; LANES],
     /// The crosswind's force on the bogie (N, +y).
     pub crosswind_n: f64,
     pub s_cg_m: f64,
+    /// The time the placement (shapes, profile, crosswind: functions of the
+    /// bogie's place alone) was worked out at; RK4's second and third
+    /// stages share theirs. NaN: none yet.
+    placed_at_s: f64,
+}
+
+impl Default for Under {
+    fn default() -> Self {
+        Self {
+            rail_m: [0.0; LANES],
+            rail_rate_m_s: [0.0; LANES],
+            deflection_m: [0.0; LANES],
+            lateral_m: [0.0; LANES],
+            lateral_rate_m_s: [0.0; LANES],
+            shape: [[0.0; LANES]; LANES],
+            slope_v: [[0.0; LANES]; LANES],
+            even: [0.0; LANES],
+            profile_m: [0.0; LANES],
+            profile_rate_m_s: [0.0; LANES],
+            crosswind_n: 0.0,
+            s_cg_m: 0.0,
+            placed_at_s: f64::NAN,
+        }
+    }
 }
 
 /// `cos theta` and `sin theta` for `0 <= theta <= pi`, as series in
@@ -343,8 +385,98 @@ fn cos_sin_0_pi(theta: f64) -> (f64, f64) {
     ];
     let t = theta - std::f64::consts::FRAC_PI_2;
     let u = t * t;
-    let horner = |c: &[f64; 12]| c.iter().rev().fold(0.0_f64, |acc, &k| acc.mul_add(u, k));
-    (-t * horner(&SIN), horner(&COS))
+    let (mut sin, mut cos) = (SIN[11], COS[11]);
+    for k in (0..11).rev() {
+        sin = sin.mul_add(u, SIN[k]);
+        cos = cos.mul_add(u, COS[k]);
+    }
+    (-t * sin, cos)
+}
+
+/// One mode's pole-face means `Phi` and their rates `v dPhi/ds` at each
+/// lane, from the lanes' cosines and sines of `n theta` at the pole faces'
+/// ends (and whether each end is on the span).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn mode_lanes(
+    scale: f64,
+    slope_v: f64,
+    ca: &[f64; LANES],
+    cb: &[f64; LANES],
+    sa: &[f64; LANES],
+    sb: &[f64; LANES],
+    in_a: &[f64; LANES],
+    in_b: &[f64; LANES],
+) -> ([f64; LANES], [f64; LANES]) {
+    let (mut phi, mut rate) = ([0.0; LANES], [0.0; LANES]);
+    for i in 0..LANES {
+        phi[i] = scale * (ca[i] - cb[i]);
+        rate[i] = slope_v * (sb[i] * in_b[i] - sa[i] * in_a[i]);
+    }
+    (phi, rate)
+}
+
+/// One step of Chebyshev's recurrence, lane by lane: `f_n` to `f_(n+1) =
+/// 2 cos theta f_n - f_(n-1)` (`now`), `f_n` to `before`.
+#[inline(always)]
+fn chebyshev(now: &mut [f64; LANES], before: &mut [f64; LANES], twice_cos: &[f64; LANES]) {
+    for i in 0..LANES {
+        let next = twice_cos[i].mul_add(now[i], -before[i]);
+        before[i] = now[i];
+        now[i] = next;
+    }
+}
+
+/// The sums over `count` modes from `first` of one group (heave, or a side
+/// half) at each lane: `sum Phi q` and its rate `sum Phi q' + v dPhi/ds q`,
+/// the modes in order, each lane taking its own slot's coordinates by a select.
+#[inline(always)]
+fn modal_sums(
+    g: &GirderVec,
+    group: usize,
+    first: usize,
+    count: usize,
+    under: &Under,
+) -> ([f64; LANES], [f64; LANES]) {
+    let (mut w, mut rate) = ([0.0; LANES], [0.0; LANES]);
+    for n in 0..count {
+        let m = group + first + n;
+        let (qe, qo, ve, vo) = (g[m], g[m + LANES], g[RATE + m], g[RATE + m + LANES]);
+        accumulate(
+            &mut w,
+            &mut rate,
+            &under.shape[n],
+            &under.slope_v[n],
+            &under.even,
+            [qe, qo, ve, vo],
+        );
+    }
+    (w, rate)
+}
+
+/// One mode's share of [`modal_sums`]: `q = [q_even, q_odd, rate_even, rate_odd]`.
+#[inline(always)]
+fn accumulate(
+    w: &mut [f64; LANES],
+    rate: &mut [f64; LANES],
+    phi: &[f64; LANES],
+    slope_v: &[f64; LANES],
+    even: &[f64; LANES],
+    q: [f64; 4],
+) {
+    for i in 0..LANES {
+        let e = even[i] == 1.0;
+        let (qi, q_rate) = (if e { q[0] } else { q[1] }, if e { q[2] } else { q[3] });
+        w[i] = phi[i].mul_add(qi, w[i]);
+        rate[i] = phi[i].mul_add(q_rate, slope_v[i].mul_add(qi, rate[i]));
+    }
+}
+
+/// `sum_i Phi_n,i load_i` over the six magnets, as a tree.
+#[inline(always)]
+fn generalized(shape: &[f64; LANES], load: &[f64; LANES]) -> f64 {
+    (shape[0].mul_add(load[0], shape[1] * load[1]) + shape[2].mul_add(load[2], shape[3] * load[3]))
+        + shape[4].mul_add(load[4], shape[5] * load[5])
 }
 
 impl GirderLanes {
@@ -369,6 +501,14 @@ impl GirderLanes {
             slope_scale: (2.0 / l).sqrt() / model.pole_length_m,
             inv_pole_m: 1.0 / model.pole_length_m,
             side_modes: track.roll_lateral,
+            heave_count: model.count(ModeKind::Heave),
+            lateral_count: model.count(ModeKind::Lateral),
+            roll_count: model.count(ModeKind::Roll),
+            shape_count: [ModeKind::Heave, ModeKind::Lateral, ModeKind::Roll]
+                .map(|k| model.count(k))
+                .into_iter()
+                .max()
+                .unwrap_or(0),
             front_lane: (0..MAGNETS).fold(0, |b, i| if x_m[i] > x_m[b] { i } else { b }),
             rear_lane: (0..MAGNETS).fold(0, |b, i| if x_m[i] < x_m[b] { i } else { b }),
             track: *track,
@@ -424,94 +564,92 @@ impl GirderLanes {
 
     /// The rail under every station at time `t` with the girder's state `g`.
     #[inline(always)]
-    pub(crate) fn under(&self, t: f64, g: &GirderVec) -> Under {
+    pub(crate) fn under(&self, t: f64, g: &GirderVec, under: &mut Under) {
+        if under.placed_at_s != t {
+            self.place(t, under);
+        }
+        (under.deflection_m, under.rail_rate_m_s) =
+            modal_sums(g, HEAVE[0], 0, self.heave_count, under);
+        if self.side_modes {
+            let sides = MAX_GIRDER_SIDE_MODES;
+            let (lat, lat_rate) = modal_sums(g, SIDE[0], 0, self.lateral_count, under);
+            let (roll, roll_rate) = modal_sums(g, SIDE[0], sides, self.roll_count, under);
+            under.lateral_m = lat;
+            under.lateral_rate_m_s = lat_rate;
+            for i in 0..LANES {
+                under.deflection_m[i] = self.y_m[i].mul_add(roll[i], under.deflection_m[i]);
+                under.rail_rate_m_s[i] = self.y_m[i].mul_add(roll_rate[i], under.rail_rate_m_s[i]);
+            }
+        }
+        for i in 0..LANES {
+            under.rail_m[i] = under.deflection_m[i] + under.profile_m[i];
+            under.rail_rate_m_s[i] += under.profile_rate_m_s[i];
+        }
+    }
+
+    /// What of [`Self::under`] depends on the bogie's place alone (at `t`):
+    /// the stations' beams, the modes' pole-face means and their rates, the
+    /// profile and the crosswind.
+    #[inline(always)]
+    fn place(&self, t: f64, under: &mut Under) {
         let (s_cg, v) = self.position(t);
+        under.placed_at_s = t;
         let (period, l) = (self.period_m, self.span_m);
         let k = PI / l;
-        let mut under = Under {
-            s_cg_m: s_cg,
-            ..Under::default()
-        };
+        // Every field is written below (the struct is the caller's, kept
+        // between evaluations: neither cleared nor copied a kilobyte each time).
+        under.s_cg_m = s_cg;
         let (mut ca, mut sa, mut cb, mut sb) =
             ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
         let (mut in_a, mut in_b) = ([0.0; LANES], [0.0; LANES]);
-        let mut odd = [false; LANES];
+        // Straight arithmetic and single selects a lane (see plant.rs: a
+        // `bool` per lane or a branch would make the loop scalar).
         for i in 0..LANES {
             let s = s_cg + self.x_m[i];
             // Place in a pair of beams, even then odd.
             let r = s - 2.0 * period * (s / (2.0 * period)).floor();
-            odd[i] = r >= period;
-            under.even[i] = if odd[i] { 0.0 } else { 1.0 };
-            let odd = odd[i];
-            let u = r - if odd { period } else { 0.0 } - self.half_rigid_m;
+            let odd = r >= period;
+            under.even[i] = if odd { 0.0 } else { 1.0 };
+            let u = r - (if odd { period } else { 0.0 }) - self.half_rigid_m;
             let (ua, ub) = (u - self.half_pole_m, u + self.half_pole_m);
-            in_a[i] = if ua > 0.0 && ua < l { 1.0 } else { 0.0 };
-            in_b[i] = if ub > 0.0 && ub < l { 1.0 } else { 0.0 };
-            (ca[i], sa[i]) = cos_sin_0_pi(k * ua.clamp(0.0, l));
-            (cb[i], sb[i]) = cos_sin_0_pi(k * ub.clamp(0.0, l));
+            in_a[i] = if (ua > 0.0) & (ua < l) { 1.0 } else { 0.0 };
+            in_b[i] = if (ub > 0.0) & (ub < l) { 1.0 } else { 0.0 };
+            (ca[i], sa[i]) = cos_sin_0_pi(k * smaller(larger(ua, 0.0), l));
+            (cb[i], sb[i]) = cos_sin_0_pi(k * smaller(larger(ub, 0.0), l));
         }
-        // cos n theta, sin n theta by the angle sum, n = 1..8; each mode's
-        // pole-face mean and slope, and what the slots' coordinates make of them.
-        let (ca1, sa1, cb1, sb1) = (ca, sa, cb, sb);
-        let mut slope = [[0.0; LANES]; LANES];
-        for n in 0..LANES {
-            for i in 0..LANES {
-                under.shape[n][i] = self.mean_scale[n] * (ca[i] - cb[i]);
-                slope[n][i] = self.slope_scale * (sb[i] * in_b[i] - sa[i] * in_a[i]);
-                let (c, s) = (ca[i], sa[i]);
-                ca[i] = c.mul_add(ca1[i], -s * sa1[i]);
-                sa[i] = s.mul_add(ca1[i], c * sa1[i]);
-                let (c, s) = (cb[i], sb[i]);
-                cb[i] = c.mul_add(cb1[i], -s * sb1[i]);
-                sb[i] = s.mul_add(cb1[i], c * sb1[i]);
-            }
+        // cos n theta, sin n theta by Chebyshev's recurrence
+        // (`cos (n + 1) t = 2 cos t cos n t - cos (n - 1) t`, the sine alike);
+        // each mode's pole-face mean and slope, and what the slots'
+        // coordinates make of them.
+        let (twice_ca, twice_cb) = (ca.map(|c| 2.0 * c), cb.map(|c| 2.0 * c));
+        let (mut ca0, mut sa0, mut cb0, mut sb0) =
+            ([1.0; LANES], [0.0; LANES], [1.0; LANES], [0.0; LANES]);
+        let slope_v = self.slope_scale * v;
+        for n in 0..self.shape_count {
+            (under.shape[n], under.slope_v[n]) = mode_lanes(
+                self.mean_scale[n],
+                slope_v,
+                &ca,
+                &cb,
+                &sa,
+                &sb,
+                &in_a,
+                &in_b,
+            );
+            chebyshev(&mut ca, &mut ca0, &twice_ca);
+            chebyshev(&mut sa, &mut sa0, &twice_ca);
+            chebyshev(&mut cb, &mut cb0, &twice_cb);
+            chebyshev(&mut sb, &mut sb0, &twice_cb);
         }
-        // The coordinate of the station's own slot (a select, not arithmetic: exact).
-        let slot = |group: [usize; 2], i: usize, j: usize, at: usize| {
-            g[at + group[usize::from(odd[i])] + j]
-        };
-        for i in 0..LANES {
-            let (mut w, mut rate) = (0.0, 0.0);
-            for n in 0..LANES {
-                let (q, q_rate) = (slot(HEAVE, i, n, 0), slot(HEAVE, i, n, RATE));
-                w = under.shape[n][i].mul_add(q, w);
-                rate = under.shape[n][i].mul_add(q_rate, (v * slope[n][i]).mul_add(q, rate));
-            }
-            under.deflection_m[i] = w;
-            under.rail_rate_m_s[i] = rate;
-        }
-        if self.side_modes {
-            for i in 0..LANES {
-                let (mut lat, mut lat_rate, mut roll, mut roll_rate) = (0.0, 0.0, 0.0, 0.0);
-                for n in 0..MAX_GIRDER_SIDE_MODES {
-                    let (phi, dphi) = (under.shape[n][i], v * slope[n][i]);
-                    let (p, p_rate) = (slot(SIDE, i, n, 0), slot(SIDE, i, n, RATE));
-                    lat = phi.mul_add(p, lat);
-                    lat_rate = phi.mul_add(p_rate, dphi.mul_add(p, lat_rate));
-                    let m = MAX_GIRDER_SIDE_MODES + n;
-                    let (r, r_rate) = (slot(SIDE, i, m, 0), slot(SIDE, i, m, RATE));
-                    roll = phi.mul_add(r, roll);
-                    roll_rate = phi.mul_add(r_rate, dphi.mul_add(r, roll_rate));
-                }
-                under.lateral_m[i] = lat;
-                under.lateral_rate_m_s[i] = lat_rate;
-                under.deflection_m[i] = self.y_m[i].mul_add(roll, under.deflection_m[i]);
-                under.rail_rate_m_s[i] = self.y_m[i].mul_add(roll_rate, under.rail_rate_m_s[i]);
-            }
-        }
-        under.rail_m = under.deflection_m;
         if let Some(profile) = &self.profile {
             for i in 0..LANES {
-                let (mean, rate) =
+                (under.profile_m[i], under.profile_rate_m_s[i]) =
                     profile.patch_mean(s_cg + self.x_m[i], self.half_pole_m, self.inv_pole_m, v);
-                under.rail_m[i] += mean;
-                under.rail_rate_m_s[i] += rate;
             }
         }
         if let Some(wind) = &self.crosswind {
             under.crosswind_n = wind.force_n(s_cg);
         }
-        under
     }
 
     /// The girder's rates in state `g` under the loads of the six magnets:
@@ -534,36 +672,35 @@ impl GirderLanes {
             .iter()
             .enumerate()
         {
-            let mine: [f64; MAGNETS] = std::array::from_fn(|i| {
-                if s == 0 {
-                    under.even[i]
+            // Each magnet's loads on this slot's beam (zero on the other's).
+            let (mut down, mut roll, mut side_load) = ([0.0; LANES], [0.0; LANES], [0.0; LANES]);
+            for i in 0..MAGNETS {
+                let mine = if (under.even[i] == 1.0) == (s == 0) {
+                    1.0
                 } else {
-                    1.0 - under.even[i]
-                }
-            });
-            let down: [f64; MAGNETS] = std::array::from_fn(|i| mine[i] * down_load_n[i]);
-            let roll: [f64; MAGNETS] = std::array::from_fn(|i| down[i] * self.y_m[i]);
-            let side_load: [f64; MAGNETS] = std::array::from_fn(|i| mine[i] * side_load_n[i]);
-            let sum = |load: &[f64; MAGNETS], n: usize| {
-                (sh[n][0].mul_add(load[0], sh[n][1] * load[1])
-                    + sh[n][2].mul_add(load[2], sh[n][3] * load[3]))
-                    + sh[n][4].mul_add(load[4], sh[n][5] * load[5])
-            };
+                    0.0
+                };
+                down[i] = mine * down_load_n[i];
+                roll[i] = down[i] * self.y_m[i];
+                side_load[i] = mine * side_load_n[i];
+            }
             let r = &self.heave_rates;
-            for n in 0..LANES {
+            for n in 0..self.heave_count {
                 let (q, v) = (g[h + n], g[RATE + h + n]);
-                dg[RATE + h + n] = sum(&down, n).mul_add(
+                dg[RATE + h + n] = generalized(&sh[n], &down).mul_add(
                     r.force_scale[n],
                     r.stiffness[n].mul_add(q, r.damping[n] * v),
                 );
             }
             if self.side_modes {
                 let r = &self.side_rates;
-                for n in 0..LANES {
+                let lateral = 0..self.lateral_count;
+                let rolls = MAX_GIRDER_SIDE_MODES..MAX_GIRDER_SIDE_MODES + self.roll_count;
+                for n in lateral.chain(rolls) {
                     let load = if n < MAX_GIRDER_SIDE_MODES {
-                        sum(&side_load, n)
+                        generalized(&sh[n], &side_load)
                     } else {
-                        sum(&roll, n - MAX_GIRDER_SIDE_MODES)
+                        generalized(&sh[n - MAX_GIRDER_SIDE_MODES], &roll)
                     };
                     let (q, v) = (g[side + n], g[RATE + side + n]);
                     dg[RATE + side + n] = load.mul_add(

@@ -206,6 +206,20 @@ struct GirderPart {
     under: Under,
     /// The beam under the front magnets (a new one clears its slot).
     front_beam: i64,
+    /// A step's stage states and `k2 + k3`, kept between steps so that a
+    /// step neither copies nor clears half a kilobyte per vector.
+    work: GirderWork,
+}
+
+#[derive(Debug, Clone)]
+struct GirderWork {
+    g1: GirderVec,
+    g2: GirderVec,
+    g3: GirderVec,
+    middle: GirderVec,
+    /// The present stage's rate, and its rail.
+    k: GirderVec,
+    under: Under,
 }
 
 /// The width of the magnets' arrays on the hot path: the six magnets padded
@@ -362,6 +376,14 @@ impl Plant {
                 g: GirderVec::ZERO,
                 dg: GirderVec::ZERO,
                 under: Under::default(),
+                work: GirderWork {
+                    g1: GirderVec::ZERO,
+                    g2: GirderVec::ZERO,
+                    g3: GirderVec::ZERO,
+                    middle: GirderVec::ZERO,
+                    k: GirderVec::ZERO,
+                    under: Under::default(),
+                },
             })
         });
         let first_anchor = model.magnet.anchor(x[0].max(model.force_floor_gap_m), 0.0);
@@ -410,19 +432,19 @@ impl Plant {
     fn settle_girder(&mut self, levitated: bool) {
         let heave_at_rest = self.x[VERTICAL];
         let share_n = self.ev.model.mass_kg * self.ev.model.gravity_m_s2 / MAGNETS as f64;
-        for _ in 0..if levitated { 50 } else { 1 } {
+        for _ in 0..if levitated { 30 } else { 1 } {
             let part = self.girder.as_deref_mut().expect("a girder");
-            let under = part.lanes.under(self.t, &part.g);
+            part.lanes.under(self.t, &part.g, &mut part.under);
             let down = if levitated {
-                let f = self.ev.forces_on(&part.lanes, &under, self.t, &self.x);
+                let f = self.ev.forces_on(&part.under, self.t, &self.x);
                 std::array::from_fn(|i| -f.down_force_n[i])
             } else {
                 [share_n; MAGNETS]
             };
             part.lanes
-                .settle(&under, &down, &[0.0; MAGNETS], &mut part.g);
-            let settled = part.lanes.under(self.t, &part.g);
-            let mean_m = settled.rail_m[..MAGNETS].iter().sum::<f64>() / MAGNETS as f64;
+                .settle(&part.under, &down, &[0.0; MAGNETS], &mut part.g);
+            part.lanes.under(self.t, &part.g, &mut part.under);
+            let mean_m = part.under.rail_m[..MAGNETS].iter().sum::<f64>() / MAGNETS as f64;
             self.x[VERTICAL] = heave_at_rest + mean_m;
             if levitated {
                 self.refresh_forces();
@@ -438,14 +460,12 @@ impl Plant {
     fn settle_flexible_modes(&mut self) {
         for _ in 0..50 {
             let ev = &self.ev;
-            let forces = match self.girder.as_deref() {
+            let forces = match self.girder.as_deref_mut() {
                 None => ev.forces(self.t, &self.x),
-                Some(part) => ev.forces_on(
-                    &part.lanes,
-                    &part.lanes.under(self.t, &part.g),
-                    self.t,
-                    &self.x,
-                ),
+                Some(part) => {
+                    part.lanes.under(self.t, &part.g, &mut part.under);
+                    ev.forces_on(&part.under, self.t, &self.x)
+                }
             };
             let mut dx = StateVec::default();
             let under = self.girder.as_deref().map_or(Under::default(), |p| p.under);
@@ -602,8 +622,14 @@ impl Plant {
         match self.girder.as_deref_mut() {
             None => self.now = self.ev.evaluate(self.t, &self.x),
             Some(part) => {
-                let (e, dg, under) = self.ev.evaluate_on(&part.lanes, self.t, &self.x, &part.g);
-                (self.now, part.dg, part.under) = (e, dg, under);
+                self.now = self.ev.evaluate_on(
+                    &part.lanes,
+                    self.t,
+                    &self.x,
+                    &part.g,
+                    &mut part.under,
+                    &mut part.dg,
+                );
             }
         }
         self.refresh_anchors();
@@ -801,8 +827,7 @@ impl Evaluator {
 
     /// [`Self::forces`] under the rail of a girder.
     #[inline(always)]
-    fn forces_on(&self, lanes: &GirderLanes, under: &Under, t: f64, x: &StateVec) -> Forces {
-        let _ = lanes;
+    fn forces_on(&self, under: &Under, t: f64, x: &StateVec) -> Forces {
         self.laws(x, &self.stations_at::<GirderLanes>(t, x, under))
     }
 
@@ -989,11 +1014,11 @@ impl Evaluator {
     /// under the present step's [`CoilDrive`]. Each RK4 step takes four.
     #[inline(always)]
     fn evaluate(&self, t: f64, x: &StateVec) -> Evaluation {
-        self.evaluate_on(&Rigid, t, x, &()).0
+        self.evaluate_on(&Rigid, t, x, &(), &mut (), &mut ())
     }
 
-    /// [`Self::evaluate`] on rail `rail` in its state `g`: also the rail's
-    /// rates and what it is under the stations.
+    /// [`Self::evaluate`] on rail `rail` in its state `g`: also the rail
+    /// under the stations and its rates, written into `under` and `dg`.
     #[inline(always)]
     fn evaluate_on<R: Rail>(
         &self,
@@ -1001,16 +1026,19 @@ impl Evaluator {
         t: f64,
         x: &StateVec,
         g: &R::State,
-    ) -> (Evaluation, R::State, R::Under) {
+        under: &mut R::Under,
+        dg: &mut R::State,
+    ) -> Evaluation {
         // Built in place in a local (which nothing else can reach, so the
         // loops writing it vectorize), returned straight into the caller's.
-        let under = rail.under(t, g);
-        let forces = self.laws(x, &self.stations_at::<R>(t, x, &under));
+        rail.under(t, g, under);
+        let under = &*under;
+        let forces = self.laws(x, &self.stations_at::<R>(t, x, under));
         let mut dx = StateVec::default();
-        self.mechanics::<R>(t, x, &forces, &under, &mut dx);
+        self.mechanics::<R>(t, x, &forces, under, &mut dx);
         dx[CURRENT..CURRENT + LANES].copy_from_slice(&self.coils(&forces).1);
-        let dg = rail.rates(g, &under, &forces);
-        (Evaluation { forces, dx }, dg, under)
+        rail.rates(g, under, &forces, dg);
+        Evaluation { forces, dx }
     }
 
     /// The rates and accelerations of the coordinates (the derivative but
@@ -1102,12 +1130,18 @@ trait Rail: Sized {
     /// Stage `n` (1, 2, 3: the second, third and last) of the step.
     fn stage<'s>(step: &'s mut Self::Step<'_>, n: usize) -> Self::Stage<'s>;
     fn end_step(step: Self::Step<'_>, t: f64);
-    /// The rail and its state a stage evaluates the model at.
-    fn stage_state<'s>(stage: &'s Self::Stage<'_>) -> (&'s Self, &'s Self::State);
+    /// The model at the stage's time `t` and the bogie's state `x` and the
+    /// rail's state of the stage; the rail's rate (k) is kept by the stage.
+    fn evaluate_stage(
+        stage: &mut Self::Stage<'_>,
+        ev: &Evaluator,
+        t: f64,
+        x: &StateVec,
+    ) -> Evaluation;
     /// The second stage's rate `k2`: kept, and the third stage's state written out.
-    fn second(stage: Self::Stage<'_>, h: f64, k: &Self::State);
+    fn second(stage: Self::Stage<'_>, h: f64);
     /// The third's `k3`: added to `k2`, and the last stage's state written out.
-    fn third(stage: Self::Stage<'_>, h: f64, k: &Self::State);
+    fn third(stage: Self::Stage<'_>, h: f64);
     /// The last's `k4`: the step's end, its evaluation at the bogie's end
     /// state `end` (returned; the rail's kept) and what the sensors see there.
     fn finish(
@@ -1115,12 +1149,12 @@ trait Rail: Sized {
         ev: &Evaluator,
         t: f64,
         h: f64,
-        k: &Self::State,
         end: &StateVec,
         sensed: &mut SensedState,
     ) -> Evaluation;
 
-    fn under(&self, t: f64, g: &Self::State) -> Self::Under;
+    /// The rail under the stations at `t` in state `g`, into `under`.
+    fn under(&self, t: f64, g: &Self::State, under: &mut Self::Under);
     /// Station i's rail, down, given the gap variation's `rail_m`.
     fn vertical(under: &Self::Under, i: usize, rail_m: f64) -> f64;
     fn vertical_rate(under: &Self::Under, i: usize, rail_rate_m_s: f64) -> f64;
@@ -1129,8 +1163,8 @@ trait Rail: Sized {
     fn lateral_rate(under: &Self::Under, i: usize, rate_m_s: f64) -> f64;
     /// The lateral force on the bogie besides its magnets', given the gust's.
     fn wind_n(under: &Self::Under, gust_n: f64) -> f64;
-    /// The rail's rates under the magnets' forces `f`.
-    fn rates(&self, g: &Self::State, under: &Self::Under, f: &Forces) -> Self::State;
+    /// The rail's rates under the magnets' forces `f`, into `dg`.
+    fn rates(&self, g: &Self::State, under: &Self::Under, f: &Forces, dg: &mut Self::State);
 }
 
 /// The bench's rail: rigid, still but for the gap variation.
@@ -1152,20 +1186,19 @@ impl Rail for Rigid {
     #[inline(always)]
     fn end_step(_: (), _: f64) {}
     #[inline(always)]
-    fn stage_state<'s>(_: &'s ()) -> (&'s Self, &'s ()) {
-        (&Rigid, &())
+    fn evaluate_stage(_: &mut (), ev: &Evaluator, t: f64, x: &StateVec) -> Evaluation {
+        ev.evaluate(t, x)
     }
     #[inline(always)]
-    fn second(_: (), _: f64, _: &()) {}
+    fn second(_: (), _: f64) {}
     #[inline(always)]
-    fn third(_: (), _: f64, _: &()) {}
+    fn third(_: (), _: f64) {}
     #[inline(always)]
     fn finish(
         _: (),
         ev: &Evaluator,
         t: f64,
         _: f64,
-        _: &(),
         end: &StateVec,
         sensed: &mut SensedState,
     ) -> Evaluation {
@@ -1174,7 +1207,7 @@ impl Rail for Rigid {
         at_end
     }
     #[inline(always)]
-    fn under(&self, _: f64, _: &()) {}
+    fn under(&self, _: f64, _: &(), _: &mut ()) {}
     #[inline(always)]
     fn vertical(_: &(), _: usize, rail_m: f64) -> f64 {
         rail_m
@@ -1196,47 +1229,26 @@ impl Rail for Rigid {
         gust_n
     }
     #[inline(always)]
-    fn rates(&self, _: &(), _: &(), _: &Forces) {}
+    fn rates(&self, _: &(), _: &(), _: &Forces, _: &mut ()) {}
 }
 
-/// One RK4 step of the girder's state: its start and rates there (`k1`),
-/// the stages' states, and `k2 + k3`.
-struct GirderStep<'a> {
-    part: &'a mut GirderPart,
-    g0: GirderVec,
-    k1: GirderVec,
-    g1: GirderVec,
-    g2: GirderVec,
-    g3: GirderVec,
-    middle: GirderVec,
-}
-
-/// What a girder stage reads (`g`) and writes (`out`; the last stage also
-/// the rates and the rail at the step's end).
+/// What a girder stage reads and writes: its state (`work`'s g1, g2 or g3
+/// for stages 1, 2, 3), the step's start `g` and its rates `dg` (`k1`),
+/// which the last stage replaces by the step's end and its rates there.
 struct GirderStage<'a> {
     lanes: &'a GirderLanes,
-    g: &'a GirderVec,
-    g0: &'a GirderVec,
-    k1: &'a GirderVec,
-    middle: &'a mut GirderVec,
-    out: &'a mut GirderVec,
-    at_end: Option<(&'a mut GirderVec, &'a mut Under)>,
-}
-
-#[inline(always)]
-fn girder_axpy(x: &GirderVec, a: f64, k: &GirderVec) -> GirderVec {
-    let mut out = GirderVec::ZERO;
-    for j in 0..out.len() {
-        out[j] = a.mul_add(k[j], x[j]);
-    }
-    out
+    work: &'a mut GirderWork,
+    g: &'a mut GirderVec,
+    dg: &'a mut GirderVec,
+    under: &'a mut Under,
+    n: usize,
 }
 
 impl Rail for GirderLanes {
     type State = GirderVec;
     type Under = Under;
     type Part<'a> = &'a mut GirderPart;
-    type Step<'a> = GirderStep<'a>;
+    type Step<'a> = &'a mut GirderPart;
     type Stage<'a> = GirderStage<'a>;
 
     #[inline(always)]
@@ -1245,53 +1257,32 @@ impl Rail for GirderLanes {
     }
     #[inline(always)]
     fn start_step<'a>(part: Self::Part<'a>, h: f64) -> Self::Step<'a> {
-        let (g0, k1) = (part.g, part.dg);
-        GirderStep {
-            g1: girder_axpy(&g0, 0.5 * h, &k1),
-            part,
-            g0,
-            k1,
-            g2: GirderVec::ZERO,
-            g3: GirderVec::ZERO,
-            middle: GirderVec::ZERO,
+        for j in 0..part.g.len() {
+            part.work.g1[j] = (0.5 * h).mul_add(part.dg[j], part.g[j]);
         }
+        part
     }
     #[inline(always)]
-    fn stage<'s>(step: &'s mut GirderStep<'_>, n: usize) -> GirderStage<'s> {
-        let GirderStep {
-            part,
-            g0,
-            k1,
-            g1,
-            g2,
-            g3,
-            middle,
-        } = step;
+    fn stage<'s>(step: &'s mut &mut GirderPart, n: usize) -> GirderStage<'s> {
         let GirderPart {
             lanes,
             g,
             dg,
             under,
+            work,
             ..
-        } = &mut **part;
-        let (from, out, at_end) = match n {
-            1 => (&*g1, g2, None),
-            2 => (&*g2, g3, None),
-            _ => (&*g3, g, Some((dg, under))),
-        };
+        } = &mut **step;
         GirderStage {
             lanes,
-            g: from,
-            g0,
-            k1,
-            middle,
-            out,
-            at_end,
+            work,
+            g,
+            dg,
+            under,
+            n,
         }
     }
     #[inline(always)]
-    fn end_step(step: GirderStep<'_>, t: f64) {
-        let part = step.part;
+    fn end_step(part: &mut GirderPart, t: f64) {
         let front = part.lanes.front_beam(t);
         if front != part.front_beam {
             GirderLanes::clear_slot(front, &mut part.g, &mut part.dg);
@@ -1299,20 +1290,38 @@ impl Rail for GirderLanes {
         }
     }
     #[inline(always)]
-    fn stage_state<'s>(stage: &'s GirderStage<'_>) -> (&'s Self, &'s GirderVec) {
-        (stage.lanes, stage.g)
+    fn evaluate_stage(
+        stage: &mut GirderStage<'_>,
+        ev: &Evaluator,
+        t: f64,
+        x: &StateVec,
+    ) -> Evaluation {
+        let GirderWork {
+            g1,
+            g2,
+            g3,
+            k,
+            under,
+            ..
+        } = &mut *stage.work;
+        let g = [&*g1, &*g2, &*g3][stage.n - 1];
+        ev.evaluate_on(stage.lanes, t, x, g, under, k)
     }
     #[inline(always)]
-    fn second(stage: GirderStage<'_>, h: f64, k: &GirderVec) {
-        *stage.middle = *k;
-        *stage.out = girder_axpy(stage.g0, 0.5 * h, k);
-    }
-    #[inline(always)]
-    fn third(stage: GirderStage<'_>, h: f64, k: &GirderVec) {
-        for j in 0..k.len() {
-            stage.middle[j] += k[j];
+    fn second(stage: GirderStage<'_>, h: f64) {
+        let (w, g) = (stage.work, &*stage.g);
+        for j in 0..g.len() {
+            w.middle[j] = w.k[j];
+            w.g2[j] = (0.5 * h).mul_add(w.k[j], g[j]);
         }
-        *stage.out = girder_axpy(stage.g0, h, k);
+    }
+    #[inline(always)]
+    fn third(stage: GirderStage<'_>, h: f64) {
+        let (w, g) = (stage.work, &*stage.g);
+        for j in 0..g.len() {
+            w.middle[j] += w.k[j];
+            w.g3[j] = h.mul_add(w.k[j], g[j]);
+        }
     }
     #[inline(always)]
     fn finish(
@@ -1320,25 +1329,20 @@ impl Rail for GirderLanes {
         ev: &Evaluator,
         t: f64,
         h: f64,
-        k: &GirderVec,
         end: &StateVec,
         sensed: &mut SensedState,
     ) -> Evaluation {
-        let mut g = GirderVec::ZERO;
+        let (g, w) = (stage.g, &*stage.work);
         for j in 0..g.len() {
-            g[j] = (h / 6.0).mul_add((stage.k1[j] + k[j]) + 2.0 * stage.middle[j], stage.g0[j]);
+            g[j] = (h / 6.0).mul_add((stage.dg[j] + w.k[j]) + 2.0 * w.middle[j], g[j]);
         }
-        let (at_end, dg, under) = ev.evaluate_on(stage.lanes, t, end, &g);
-        *sensed = ev.sensed_on(stage.lanes, &under, end, &at_end);
-        *stage.out = g;
-        if let Some((rates, rail)) = stage.at_end {
-            (*rates, *rail) = (dg, under);
-        }
+        let at_end = ev.evaluate_on(stage.lanes, t, end, g, stage.under, stage.dg);
+        *sensed = ev.sensed_on(stage.lanes, stage.under, end, &at_end);
         at_end
     }
     #[inline(always)]
-    fn under(&self, t: f64, g: &GirderVec) -> Under {
-        GirderLanes::under(self, t, g)
+    fn under(&self, t: f64, g: &GirderVec, under: &mut Under) {
+        GirderLanes::under(self, t, g, under)
     }
     #[inline(always)]
     fn vertical(under: &Under, i: usize, rail_m: f64) -> f64 {
@@ -1361,14 +1365,12 @@ impl Rail for GirderLanes {
         gust_n + under.crosswind_n
     }
     #[inline(always)]
-    fn rates(&self, g: &GirderVec, under: &Under, f: &Forces) -> GirderVec {
+    fn rates(&self, g: &GirderVec, under: &Under, f: &Forces, dg: &mut GirderVec) {
         // The magnets' loads on the rail: the reactions of the forces on the bogie.
         let down: [f64; MAGNETS] = std::array::from_fn(|i| -f.down_force_n[i]);
         let side: [f64; MAGNETS] =
             std::array::from_fn(|i| -(f.lateral_n[i] + f.skid_friction_n[i]));
-        let mut dg = GirderVec::ZERO;
-        GirderLanes::rates(self, g, under, &down, &side, &mut dg);
-        dg
+        GirderLanes::rates(self, g, under, &down, &side, dg);
     }
 }
 
@@ -1427,18 +1429,17 @@ impl<R: Rail> HotPath for Stage<'_, R> {
     type Output = ();
     #[inline(always)]
     fn run<T: Tier>(self) {
-        let (rail, g) = R::stage_state(&self.rail);
-        let (e, kg, _) = self.ev.evaluate_on(rail, self.t, self.x, g);
-        let k = e.dx;
+        let mut rail = self.rail;
+        let k = R::evaluate_stage(&mut rail, self.ev, self.t, self.x).dx;
         let (x0, h, middle, out) = (self.x0, self.h, self.middle, self.out);
         match self.end {
             StageEnd::Second => {
-                R::second(self.rail, h, &kg);
+                R::second(rail, h);
                 *middle = k;
                 *out = axpy(x0, 0.5 * h, &k);
             }
             StageEnd::Third => {
-                R::third(self.rail, h, &kg);
+                R::third(rail, h);
                 // Summed into a local too (see Last).
                 let mut sum = StateVec::default();
                 for j in 0..NX {
@@ -1457,7 +1458,7 @@ impl<R: Rail> HotPath for Stage<'_, R> {
                     end[j] = (h / 6.0).mul_add((self.k1[j] + k[j]) + 2.0 * middle[j], x0[j]);
                 }
                 self.ev.end_of_step(self.t, x0, &mut end);
-                let at_end = R::finish(self.rail, self.ev, self.t, h, &kg, &end, sensed);
+                let at_end = R::finish(rail, self.ev, self.t, h, &end, sensed);
                 *out = end;
                 *now = at_end;
             }
