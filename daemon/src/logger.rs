@@ -71,6 +71,73 @@ pub struct LoggerSetup {
     pub chunk_size_bytes: u64,
     /// `log.max_file_bytes`: the file may not grow past this (None: no cap).
     pub max_file_bytes: Option<u64>,
+    /// On a track run: where the logger measures the ride quality.
+    pub ride: Option<RideWindow>,
+}
+
+/// The ticks whose samples make the ride quality (Sec. 5.5, ISO 2631-1), and
+/// what the figures need: heave acceleration, the mean of the active magnets'
+/// accelerometers (absolute, as on the bogie); lateral acceleration, the rate
+/// of the estimator's lateral rate (relative to the rails: the bogie has no
+/// lateral accelerometer).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RideWindow {
+    pub from_tick: u64,
+    pub to_tick: u64,
+    pub active: [bool; crate::sample::MAGNETS],
+    pub rate_hz: f64,
+    pub threshold_m_s2: f64,
+}
+
+/// The samples of a [`RideWindow`] as the logger collects them.
+struct RideRecorder {
+    window: RideWindow,
+    heave_m_s2: Vec<f64>,
+    lateral_m_s2: Vec<f64>,
+    last_lateral_rate: Option<f64>,
+}
+
+impl RideRecorder {
+    fn new(window: RideWindow) -> Self {
+        let n = window.to_tick.saturating_sub(window.from_tick) as usize;
+        Self {
+            window,
+            heave_m_s2: Vec::with_capacity(n),
+            lateral_m_s2: Vec::with_capacity(n),
+            last_lateral_rate: None,
+        }
+    }
+
+    fn sample(&mut self, s: &Sample) {
+        let w = &self.window;
+        if s.tick < w.from_tick || s.tick >= w.to_tick {
+            return;
+        }
+        let (mut sum, mut count) = (0.0, 0.0);
+        for (a, _) in s.accel_m_s2.iter().zip(w.active).filter(|(_, on)| *on) {
+            sum += a;
+            count += 1.0;
+        }
+        // Down positive in the sample; the figures are magnitudes.
+        self.heave_m_s2.push(sum / count);
+        let rate = s.mode_rates[4];
+        if let Some(last) = self.last_lateral_rate.replace(rate) {
+            self.lateral_m_s2.push((rate - last) * w.rate_hz);
+        }
+    }
+
+    fn finish(self) -> Option<maglev_sim::ride_quality::RideQuality> {
+        if self.lateral_m_s2.len() < 2 {
+            return None;
+        }
+        let n = self.lateral_m_s2.len();
+        Some(maglev_sim::ride_quality::RideQuality::of(
+            &self.heave_m_s2[..n],
+            &self.lateral_m_s2,
+            self.window.rate_hz,
+            self.window.threshold_m_s2,
+        ))
+    }
 }
 
 /// The log file, refusing to grow past its cap as a full disk would.
@@ -177,6 +244,8 @@ pub struct LoggerReport {
     /// and the tick of the sample being logged when it did.
     pub error: Option<String>,
     pub failed_at_tick: Option<u64>,
+    /// On a track run, the ride quality of its window (also in the summary record).
+    pub ride_quality: Option<maglev_sim::ride_quality::RideQuality>,
 }
 
 /// The running logger: finish it with [`LoggerHandle::finish`]; dropping it
@@ -559,6 +628,7 @@ pub fn spawn_tapped(
     let mut log = Log::open(&setup)?;
     let (tx, rx) = mpsc::channel::<Control>();
     let flush_interval = setup.flush_interval;
+    let mut ride = setup.ride.map(RideRecorder::new);
     let failed = Arc::new(AtomicBool::new(false));
     let mut health = Health {
         failed: failed.clone(),
@@ -584,6 +654,9 @@ pub fn spawn_tapped(
                         health.check(r, s.tick);
                     }
                     expected_tick = s.tick + 1;
+                    if let Some(r) = &mut ride {
+                        r.sample(&s);
+                    }
                     if let Some(t) = &mut tap {
                         t.sample(&s);
                     }
@@ -632,7 +705,11 @@ pub fn spawn_tapped(
             }
             // The loop has ended: wait for the summary (or for the main
             // thread to give up), then finish the file.
-            if let Ok(Control::Summary(v)) = rx.recv() {
+            let ride_quality = ride.and_then(RideRecorder::finish);
+            if let Ok(Control::Summary(mut v)) = rx.recv() {
+                if let (Some(rq), Some(summary)) = (&ride_quality, v.as_object_mut()) {
+                    summary.insert("ride_quality".into(), serde_json::json!(rq));
+                }
                 if health.ok() {
                     let data = serde_json::to_vec(&v).expect("json");
                     let t = log.last_log_time + 1;
@@ -645,6 +722,7 @@ pub fn spawn_tapped(
                 health.check(r, expected_tick.saturating_sub(1));
             }
             let mut report = log.report;
+            report.ride_quality = ride_quality;
             report.cpu_s = thread_cpu_s() - cpu0;
             report.wall_s = wall.elapsed().as_secs_f64();
             if let Some((e, tick)) = health.error {

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use maglev_calibration::{read_toml, BogieParams, Checker, FileError, Loaded};
 use maglev_controllers::GainFile;
+use maglev_sim::track::TrackConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::profile::Ramp;
@@ -68,7 +69,51 @@ pub struct ProcedureFile {
     pub hold: Hold,
     pub land: Land,
     pub disarm: Disarm,
+    /// Simulated: the bogie runs along the girder during the hold (chapter
+    /// 5; sim backend only). Its `start_s` counts from the hold's start.
+    #[serde(default)]
+    pub track: Option<TrackConfig>,
+    /// Where the ride quality is measured on a track run.
+    #[serde(default)]
+    pub ride_quality: Option<RideQualityWindow>,
 }
+
+/// The ride quality's window: from when the bogie has passed `settle_spans`
+/// spans (the start's transient gone; Sec. 5.8 shows the runs "after the
+/// vehicle has passed ten girders") to the end of its run along the track.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RideQualityWindow {
+    pub settle_spans: u32,
+}
+
+impl ProcedureFile {
+    /// The ride quality's window on the track run, in plant time from the
+    /// loop's start (s), when the procedure has a track.
+    pub fn ride_window_s(&self, params: &BogieParams, hold_start_s: f64) -> Option<(f64, f64)> {
+        let t = self.track?;
+        let per_span_s = TrackConfig::period_m(&params.girder) / t.speed_m_s;
+        let settle = self
+            .ride_quality
+            .map_or(DEFAULT_SETTLE_SPANS, |r| r.settle_spans);
+        let start = hold_start_s + t.start_s;
+        Some((
+            start + f64::from(settle) * per_span_s,
+            start + f64::from(t.spans) * per_span_s,
+        ))
+    }
+
+    /// The plant's track: the procedure's, its start in plant time.
+    pub fn plant_track(&self, hold_start_s: f64) -> Option<TrackConfig> {
+        self.track.map(|t| TrackConfig {
+            start_s: hold_start_s + t.start_s,
+            ..t
+        })
+    }
+}
+
+/// Spans passed before the ride quality is measured, unless the procedure says.
+pub const DEFAULT_SETTLE_SPANS: u32 = 2;
 
 /// Sensors plausible at rest, interlock inputs clear, files valid.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -454,7 +499,53 @@ impl ProcedureFile {
         c.non_negative("disarm.current_ramp_s", x.current_ramp_s);
         c.positive("disarm.current_below_a", x.current_below_a);
         timeout(&mut c, "disarm", x.timeout_s, x.current_ramp_s);
+        self.check_track(&mut c, params, simulated);
         c.finish()
+    }
+
+    /// The track run: valid, simulated, inside the hold, and longer than its
+    /// ride quality's settling.
+    fn check_track(&self, c: &mut Checker, params: &BogieParams, simulated: bool) {
+        if let Some(w) = &self.ride_quality {
+            c.require(
+                self.track.is_some(),
+                "ride_quality",
+                w.settle_spans,
+                "is measured on a track run: the procedure needs a [track] section",
+            );
+        }
+        let Some(t) = &self.track else { return };
+        c.require(
+            simulated,
+            "track",
+            "[track]",
+            "the girder is simulated: it needs --backend sim",
+        );
+        t.check(c, "track");
+        if t.speed_m_s > 0.0 && t.spans > 0 {
+            let end_s = t.start_s + t.run_s(&params.girder);
+            c.require(
+                end_s <= self.hold.duration_s,
+                "hold.duration_s",
+                self.hold.duration_s,
+                &format!(
+                    "is too short for the track run: it ends {end_s:.3} s into the hold \
+                     (track.start_s + track.spans spans at track.speed_m_s)"
+                ),
+            );
+        }
+        let settle = self
+            .ride_quality
+            .map_or(DEFAULT_SETTLE_SPANS, |r| r.settle_spans);
+        c.require(
+            settle < t.spans,
+            "ride_quality.settle_spans",
+            settle,
+            &format!(
+                "must be fewer than track.spans = {}, or nothing is measured",
+                t.spans
+            ),
+        );
     }
 }
 

@@ -25,7 +25,7 @@ use serde_json::{json, Value};
 
 use crate::config::{default_config_path, Config};
 use crate::interlock::Fault;
-use crate::logger::{self, LoggerReport, LoggerSetup, RecordedFile, Tap};
+use crate::logger::{self, LoggerReport, LoggerSetup, RecordedFile, RideWindow, Tap};
 use crate::procedure::{self, Procedure, StageKind};
 use crate::rt::{
     self, Command, Estimator, InterlockLimits, LoopIo, LoopReport, LoopSetup, Plan, Timing,
@@ -437,6 +437,9 @@ impl RunReport {
                 );
             }
         }
+        if let Some(rq) = &self.logger.ride_quality {
+            let _ = writeln!(s, "  ride quality: {}", rq.summary());
+        }
         if let Some(e) = &self.logger.error {
             let _ = writeln!(
                 s,
@@ -478,6 +481,7 @@ impl RunReport {
             "dropped_samples": l.dropped_samples,
             "dropped_events": l.dropped_events,
             "realtime_warnings": l.realtime_warnings,
+            "ride_quality": self.logger.ride_quality,
             "log": self.log_path.display().to_string(),
         })
     }
@@ -625,7 +629,8 @@ fn sim_daq(opts: &RunOptions, p: &Prepared) -> Result<SimDaq, DaemonError> {
     let gains = &p.procedure.gains.value;
     let plan = Plan::new(&p.procedure.file.value, params);
     let hold_start_s = plan.planned_hold_start_s();
-    let disturbances = rt::plant_disturbances(plan.file.hold.test_input.as_ref(), hold_start_s);
+    let mut disturbances = rt::plant_disturbances(plan.file.hold.test_input.as_ref(), hold_start_s);
+    disturbances.track = p.procedure.file.value.plant_track(hold_start_s);
     let stagger = if gains.stagger {
         StaggerLayout::Staggered
     } else {
@@ -935,6 +940,7 @@ fn execute_on<D: Daq + Send + 'static>(
             zstd_level: p.config.log.zstd_level,
             chunk_size_bytes: p.config.log.chunk_size_bytes,
             max_file_bytes: p.config.log.max_file_bytes,
+            ride: ride_window(&p, hold_start_s, period_s, &active),
         },
         sample_rx,
         event_rx,
@@ -1017,6 +1023,27 @@ fn execute_on<D: Daq + Send + 'static>(
         "run finished"
     );
     Ok(report)
+}
+
+/// On a track run, the ticks whose samples make its ride quality.
+fn ride_window(
+    p: &Prepared,
+    hold_start_s: f64,
+    period_s: f64,
+    active: &[bool; MAGNETS],
+) -> Option<RideWindow> {
+    let (from_s, to_s) = p
+        .procedure
+        .file
+        .value
+        .ride_window_s(&p.params, hold_start_s)?;
+    Some(RideWindow {
+        from_tick: (from_s / period_s).round() as u64,
+        to_tick: (to_s / period_s).round() as u64,
+        active: *active,
+        rate_hz: 1.0 / period_s,
+        threshold_m_s2: p.params.ride_quality.comfortable_below_m_s2,
+    })
 }
 
 /// `maglevd check`: the files a run would use, validated, with their checksums.
