@@ -110,6 +110,8 @@ impl RideRecorder {
 
     fn sample(&mut self, s: &Sample) {
         let w = &self.window;
+        let rate = s.mode_rates[4];
+        let last = self.last_lateral_rate.replace(rate).unwrap_or(rate);
         if s.tick < w.from_tick || s.tick >= w.to_tick {
             return;
         }
@@ -120,19 +122,15 @@ impl RideRecorder {
         }
         // Down positive in the sample; the figures are magnitudes.
         self.heave_m_s2.push(sum / count);
-        let rate = s.mode_rates[4];
-        if let Some(last) = self.last_lateral_rate.replace(rate) {
-            self.lateral_m_s2.push((rate - last) * w.rate_hz);
-        }
+        self.lateral_m_s2.push((rate - last) * w.rate_hz);
     }
 
     fn finish(self) -> Option<maglev_sim::ride_quality::RideQuality> {
-        if self.lateral_m_s2.len() < 2 {
+        if self.heave_m_s2.len() < 2 {
             return None;
         }
-        let n = self.lateral_m_s2.len();
         Some(maglev_sim::ride_quality::RideQuality::of(
-            &self.heave_m_s2[..n],
+            &self.heave_m_s2,
             &self.lateral_m_s2,
             self.window.rate_hz,
             self.window.threshold_m_s2,
