@@ -472,6 +472,19 @@ fn accumulate(
     }
 }
 
+/// A group's accelerations, `q'' = stiffness q + damping q' + force_scale Q`
+/// (Eq. 5.6), lane by lane.
+#[inline(always)]
+fn group_rates(g: &GirderVec, at: usize, r: &ModeRates, force: &[f64; LANES], dg: &mut GirderVec) {
+    for n in 0..LANES {
+        let (q, v) = (g[at + n], g[RATE + at + n]);
+        dg[RATE + at + n] = force[n].mul_add(
+            r.force_scale[n],
+            r.stiffness[n].mul_add(q, r.damping[n] * v),
+        );
+    }
+}
+
 /// `sum_i Phi_n,i load_i` over the six magnets, as a tree.
 #[inline(always)]
 fn generalized(shape: &[f64; LANES], load: &[f64; LANES]) -> f64 {
@@ -667,48 +680,49 @@ impl GirderLanes {
         for j in 0..RATE {
             dg[j] = g[RATE + j];
         }
+        self.slot_rates::<0>(g, under, down_load_n, side_load_n, dg);
+        self.slot_rates::<1>(g, under, down_load_n, side_load_n, dg);
+    }
+
+    /// [`Self::rates`] of slot `S` (0 even, 1 odd): its modes' generalized
+    /// forces (Eq. 5.6) from the magnets on its beam, then each group's
+    /// rates as one pass over its eight lanes (the unused modes' forces 0).
+    #[inline(always)]
+    fn slot_rates<const S: usize>(
+        &self,
+        g: &GirderVec,
+        under: &Under,
+        down_load_n: &[f64; MAGNETS],
+        side_load_n: &[f64; MAGNETS],
+        dg: &mut GirderVec,
+    ) {
         let sh = &under.shape;
-        for (s, &(h, side)) in [(HEAVE[0], SIDE[0]), (HEAVE[1], SIDE[1])]
-            .iter()
-            .enumerate()
-        {
-            // Each magnet's loads on this slot's beam (zero on the other's).
-            let (mut down, mut roll, mut side_load) = ([0.0; LANES], [0.0; LANES], [0.0; LANES]);
+        // Each magnet's load on this slot's beam (zero on the other's).
+        let mut down = [0.0; LANES];
+        for i in 0..MAGNETS {
+            let mine = (under.even[i] == 1.0) == (S == 0);
+            down[i] = if mine { down_load_n[i] } else { 0.0 };
+        }
+        let mut force = [0.0; LANES];
+        for n in 0..self.heave_count {
+            force[n] = generalized(&sh[n], &down);
+        }
+        group_rates(g, HEAVE[S], &self.heave_rates, &force, dg);
+        if self.side_modes {
+            let (mut side, mut roll) = ([0.0; LANES], [0.0; LANES]);
             for i in 0..MAGNETS {
-                let mine = if (under.even[i] == 1.0) == (s == 0) {
-                    1.0
-                } else {
-                    0.0
-                };
-                down[i] = mine * down_load_n[i];
+                let mine = (under.even[i] == 1.0) == (S == 0);
+                side[i] = if mine { side_load_n[i] } else { 0.0 };
                 roll[i] = down[i] * self.y_m[i];
-                side_load[i] = mine * side_load_n[i];
             }
-            let r = &self.heave_rates;
-            for n in 0..self.heave_count {
-                let (q, v) = (g[h + n], g[RATE + h + n]);
-                dg[RATE + h + n] = generalized(&sh[n], &down).mul_add(
-                    r.force_scale[n],
-                    r.stiffness[n].mul_add(q, r.damping[n] * v),
-                );
+            let mut force = [0.0; LANES];
+            for n in 0..self.lateral_count {
+                force[n] = generalized(&sh[n], &side);
             }
-            if self.side_modes {
-                let r = &self.side_rates;
-                let lateral = 0..self.lateral_count;
-                let rolls = MAX_GIRDER_SIDE_MODES..MAX_GIRDER_SIDE_MODES + self.roll_count;
-                for n in lateral.chain(rolls) {
-                    let load = if n < MAX_GIRDER_SIDE_MODES {
-                        generalized(&sh[n], &side_load)
-                    } else {
-                        generalized(&sh[n - MAX_GIRDER_SIDE_MODES], &roll)
-                    };
-                    let (q, v) = (g[side + n], g[RATE + side + n]);
-                    dg[RATE + side + n] = load.mul_add(
-                        r.force_scale[n],
-                        r.stiffness[n].mul_add(q, r.damping[n] * v),
-                    );
-                }
+            for n in 0..self.roll_count {
+                force[MAX_GIRDER_SIDE_MODES + n] = generalized(&sh[n], &roll);
             }
+            group_rates(g, SIDE[S], &self.side_rates, &force, dg);
         }
     }
 
