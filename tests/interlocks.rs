@@ -776,7 +776,9 @@ fn gap_mode_residual_stays_well_below_its_limit_in_every_healthy_six_magnet_run(
         .expect("the procedures")
         .map(|e| e.expect("an entry").path())
         .filter_map(|p| Some(p.file_stem()?.to_str()?.to_string()))
-        .filter(|n| !n.starts_with("four"))
+        .filter(|n| !n.starts_with("four") && !n.contains("-four-"))
+        // On the girder, the fastest runs (the most excitation, the shortest holds) stand for all.
+        .filter(|n| !n.starts_with("girder-") || n.starts_with("girder-30-"))
         .collect();
     names.sort();
     assert!(names.len() >= 15, "{names:?}");

@@ -1,13 +1,13 @@
 #!/usr/bin/env python3
 """Writes the girder procedures (Sec. 5.8): each of the eight standard
-configurations at 10, 20 and 30 m/s over the same spans. Each is its standard
-procedure's stages with a longer hold and a [track] section. Run it from this
-folder after changing a standard procedure; a test checks that the files are
-what it writes."""
+configurations at 10, 20 and 30 m/s over the same spans, into procedures/. Each
+is its standard procedure's stages with a longer hold and a [track] section.
+Run it after changing a standard procedure; the root package's tests/girder.rs
+checks that every girder file keeps its standard procedure's stages."""
 import pathlib
 import re
 
-HERE = pathlib.Path(__file__).parent
+HERE = pathlib.Path(__file__).parent / "procedures"
 CONFIGS = [f"{m}-{c}{f}" for m in ("six", "four") for c in ("decentralized", "centralized") for f in ("", "-flux")]
 SPEEDS_M_S = (10, 20, 30)
 SPANS = 12
@@ -37,7 +37,7 @@ def procedure(config: str, speed: int) -> str:
         f"\n[ride_quality]              # measured once the bogie has passed this many spans\n"
         f"settle_spans = {SETTLE_SPANS}\n"
     )
-    return f"# Girder procedure: {config} at {speed} m/s (written by make-girder-procedures.py).\n" + body + track
+    return f"# Girder procedure: {config} at {speed} m/s (written by ../make-girder-procedures.py).\n" + body + track
 
 
 if __name__ == "__main__":
