@@ -38,6 +38,7 @@ use maglev_calibration::magnetics::{larger, smaller};
 
 use crate::aligned::CacheAligned;
 use crate::model::MAGNETS;
+use crate::noise::{COS_SERIES, SIN_SERIES};
 use crate::track::{CrosswindProfile, RailProfile, TrackConfig};
 
 pub use maglev_calibration::params::{MAX_GIRDER_HEAVE_MODES, MAX_GIRDER_SIDE_MODES};
@@ -355,40 +356,12 @@ impl Default for Under {
 /// 1e-16 on `|t| <= pi / 2`.
 #[inline(always)]
 fn cos_sin_0_pi(theta: f64) -> (f64, f64) {
-    const SIN: [f64; 12] = [
-        1.0,
-        -1.0 / 6.0,
-        1.0 / 120.0,
-        -1.0 / 5040.0,
-        1.0 / 362_880.0,
-        -1.0 / 39_916_800.0,
-        1.0 / 6_227_020_800.0,
-        -1.0 / 1_307_674_368_000.0,
-        1.0 / 355_687_428_096_000.0,
-        -1.0 / 121_645_100_408_832_000.0,
-        1.0 / 51_090_942_171_709_440_000.0,
-        -1.0 / 25_852_016_738_884_976_640_000.0,
-    ];
-    const COS: [f64; 12] = [
-        1.0,
-        -1.0 / 2.0,
-        1.0 / 24.0,
-        -1.0 / 720.0,
-        1.0 / 40_320.0,
-        -1.0 / 3_628_800.0,
-        1.0 / 479_001_600.0,
-        -1.0 / 87_178_291_200.0,
-        1.0 / 20_922_789_888_000.0,
-        -1.0 / 6_402_373_705_728_000.0,
-        1.0 / 2_432_902_008_176_640_000.0,
-        -1.0 / 1_124_000_727_777_607_680_000.0,
-    ];
     let t = theta - std::f64::consts::FRAC_PI_2;
     let u = t * t;
-    let (mut sin, mut cos) = (SIN[11], COS[11]);
+    let (mut sin, mut cos) = (SIN_SERIES[11], COS_SERIES[11]);
     for k in (0..11).rev() {
-        sin = sin.mul_add(u, SIN[k]);
-        cos = cos.mul_add(u, COS[k]);
+        sin = sin.mul_add(u, SIN_SERIES[k]);
+        cos = cos.mul_add(u, COS_SERIES[k]);
     }
     (-t * sin, cos)
 }

@@ -49,8 +49,9 @@ const ATANH: [f64; 9] = [
     1.0 / 17.0,
 ];
 
-/// `(-1)^j / (2j + 1)!`, j = 0..=7: `sin phi = phi sum SIN[j] t^j`, t = phi^2.
-const SIN: [f64; 8] = [
+/// `(-1)^j / (2j + 1)!`, j = 0..=11: `sin phi = phi sum SIN_SERIES[j] t^j`, t = phi^2
+/// (the octant here takes the first 8 terms; the girder's half turn all 12).
+pub(crate) const SIN_SERIES: [f64; 12] = [
     1.0,
     -1.0 / 6.0,
     1.0 / 120.0,
@@ -59,10 +60,15 @@ const SIN: [f64; 8] = [
     -1.0 / 39_916_800.0,
     1.0 / 6_227_020_800.0,
     -1.0 / 1_307_674_368_000.0,
+    1.0 / 355_687_428_096_000.0,
+    -1.0 / 121_645_100_408_832_000.0,
+    1.0 / 51_090_942_171_709_440_000.0,
+    -1.0 / 25_852_016_738_884_976_640_000.0,
 ];
 
-/// `(-1)^j / (2j)!`, j = 0..=8: `cos phi = sum COS[j] t^j`, t = phi^2.
-const COS: [f64; 9] = [
+/// `(-1)^j / (2j)!`, j = 0..=11: `cos phi = sum COS_SERIES[j] t^j`, t = phi^2
+/// (the octant takes the first 9 terms).
+pub(crate) const COS_SERIES: [f64; 12] = [
     1.0,
     -1.0 / 2.0,
     1.0 / 24.0,
@@ -72,7 +78,24 @@ const COS: [f64; 9] = [
     1.0 / 479_001_600.0,
     -1.0 / 87_178_291_200.0,
     1.0 / 20_922_789_888_000.0,
+    -1.0 / 6_402_373_705_728_000.0,
+    1.0 / 2_432_902_008_176_640_000.0,
+    -1.0 / 1_124_000_727_777_607_680_000.0,
 ];
+
+/// The first `N` terms of a series.
+const fn first<const N: usize>(series: &[f64; 12]) -> [f64; N] {
+    let mut out = [0.0; N];
+    let mut j = 0;
+    while j < N {
+        out[j] = series[j];
+        j += 1;
+    }
+    out
+}
+
+const SIN: [f64; 8] = first(&SIN_SERIES);
+const COS: [f64; 9] = first(&COS_SERIES);
 
 /// `sum c[j] t^j` (j = 0..7) given t^2 and t^4: Estrin's grouping, three
 /// fused multiply-adds deep.
