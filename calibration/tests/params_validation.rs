@@ -175,6 +175,32 @@ fn other_non_positive_quantities_are_refused() {
 }
 
 #[test]
+fn a_girder_the_simulator_cannot_carry_or_a_joint_in_the_wrong_unit_is_refused() {
+    refuses("modes = 5 ", "modes = 9 ", "girder.modes", "9");
+    // A magnet must lie on one span at a time.
+    refuses(
+        "column_rigid_length_m = 2.0",
+        "column_rigid_length_m = 0.2",
+        "girder.column_rigid_length_m",
+        "0.2",
+    );
+    // 0.2 mm typed as 0.2 m.
+    refuses(
+        "joint_step_rms_m = 0.0002",
+        "joint_step_rms_m = 0.2",
+        "girder.joint_step_rms_m",
+        "0.2",
+    );
+    refuses("roll_modes = 3", "roll_modes = 5", "girder.roll_modes", "5");
+    refuses(
+        "torsional_rigidity_n_m2 = 1.15e8",
+        "torsional_rigidity_n_m2 = -1.15e8",
+        "girder.torsional_rigidity_n_m2",
+        "-115000000",
+    );
+}
+
+#[test]
 fn gaps_out_of_order_min_safe_nominal_resting_max_safe_are_refused() {
     // Each limit must be strictly beyond the one before it.
     refuses(
