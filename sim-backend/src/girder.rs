@@ -34,8 +34,6 @@ use std::f64::consts::PI;
 use maglev_calibration::params::Girder;
 use maglev_calibration::BogieParams;
 
-use maglev_calibration::magnetics::{larger, smaller};
-
 use crate::aligned::CacheAligned;
 use crate::model::MAGNETS;
 use crate::noise::{COS_SERIES, SIN_SERIES};
@@ -275,6 +273,12 @@ pub(crate) struct GirderLanes {
     /// `sqrt(2 / L) / L_m`: the slope's scale.
     slope_scale: f64,
     inv_pole_m: f64,
+    /// `cos` and `sin` of `pi L_m / L`: the pole face's length as an angle.
+    pole_cos: f64,
+    pole_sin: f64,
+    /// Where the girder's state groups in use start (positions; the rates
+    /// `RATE` later): the heave groups, and the side groups with Sec. 6.2's modes.
+    live: &'static [usize],
     side_modes: bool,
     /// How many modes of each kind the girder has (loops run over these only),
     /// and how many shapes they need.
@@ -486,6 +490,13 @@ impl GirderLanes {
             half_pole_m: 0.5 * model.pole_length_m,
             slope_scale: (2.0 / l).sqrt() / model.pole_length_m,
             inv_pole_m: 1.0 / model.pole_length_m,
+            pole_cos: (PI * model.pole_length_m / l).cos(),
+            pole_sin: (PI * model.pole_length_m / l).sin(),
+            live: if track.roll_lateral {
+                &[HEAVE[0], HEAVE[1], SIDE[0], SIDE[1]]
+            } else {
+                &[HEAVE[0], HEAVE[1]]
+            },
             side_modes: track.roll_lateral,
             heave_count: model.count(ModeKind::Heave),
             lateral_count: model.count(ModeKind::Lateral),
@@ -518,6 +529,17 @@ impl GirderLanes {
             rates.force_scale[lane] = 1.0 / mode.modal_mass;
         }
         lanes
+    }
+
+    /// The state lanes in use, position groups and rate groups (`f(j)` for each).
+    #[inline(always)]
+    pub(crate) fn each_live_lane(&self, mut f: impl FnMut(usize)) {
+        for &at in self.live {
+            for j in at..at + LANES {
+                f(j);
+                f(RATE + j);
+            }
+        }
     }
 
     /// The centre of gravity's place along the track and its speed at `t`.
@@ -600,8 +622,24 @@ impl GirderLanes {
             let (ua, ub) = (u - self.half_pole_m, u + self.half_pole_m);
             in_a[i] = if (ua > 0.0) & (ua < l) { 1.0 } else { 0.0 };
             in_b[i] = if (ub > 0.0) & (ub < l) { 1.0 } else { 0.0 };
-            (ca[i], sa[i]) = cos_sin_0_pi(k * smaller(larger(ua, 0.0), l));
-            (cb[i], sb[i]) = cos_sin_0_pi(k * smaller(larger(ub, 0.0), l));
+            // One series a lane: the far end is the near end turned through
+            // the pole length; an end off the span is at 0 or pi exactly.
+            // (Where the far end is on the span the near one lies within a
+            // pole length of it, where the series holds to 1e-16.)
+            let (c, s) = cos_sin_0_pi(k * ua);
+            let (cr, sr) = (
+                c.mul_add(self.pole_cos, -s * self.pole_sin),
+                s.mul_add(self.pole_cos, c * self.pole_sin),
+            );
+            let end = |on: f64, u: f64, c: f64, s: f64| {
+                let off = if u <= 0.0 { 1.0 } else { -1.0 };
+                (
+                    if on == 1.0 { c } else { off },
+                    if on == 1.0 { s } else { 0.0 },
+                )
+            };
+            (ca[i], sa[i]) = end(in_a[i], ua, c, s);
+            (cb[i], sb[i]) = end(in_b[i], ub, cr, sr);
         }
         // cos n theta, sin n theta by Chebyshev's recurrence
         // (`cos (n + 1) t = 2 cos t cos n t - cos (n - 1) t`, the sine alike);
@@ -650,8 +688,10 @@ impl GirderLanes {
         side_load_n: &[f64; MAGNETS],
         dg: &mut GirderVec,
     ) {
-        for j in 0..RATE {
-            dg[j] = g[RATE + j];
+        for &at in self.live {
+            for j in at..at + LANES {
+                dg[j] = g[RATE + j];
+            }
         }
         self.slot_rates::<0>(g, under, down_load_n, side_load_n, dg);
         self.slot_rates::<1>(g, under, down_load_n, side_load_n, dg);

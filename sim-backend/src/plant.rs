@@ -1257,9 +1257,10 @@ impl Rail for GirderLanes {
     }
     #[inline(always)]
     fn start_step<'a>(part: Self::Part<'a>, h: f64) -> Self::Step<'a> {
-        for j in 0..part.g.len() {
-            part.work.g1[j] = (0.5 * h).mul_add(part.dg[j], part.g[j]);
-        }
+        let GirderPart {
+            lanes, g, dg, work, ..
+        } = &mut *part;
+        lanes.each_live_lane(|j| work.g1[j] = (0.5 * h).mul_add(dg[j], g[j]));
         part
     }
     #[inline(always)]
@@ -1310,18 +1311,18 @@ impl Rail for GirderLanes {
     #[inline(always)]
     fn second(stage: GirderStage<'_>, h: f64) {
         let (w, g) = (stage.work, &*stage.g);
-        for j in 0..g.len() {
+        stage.lanes.each_live_lane(|j| {
             w.middle[j] = w.k[j];
             w.g2[j] = (0.5 * h).mul_add(w.k[j], g[j]);
-        }
+        });
     }
     #[inline(always)]
     fn third(stage: GirderStage<'_>, h: f64) {
         let (w, g) = (stage.work, &*stage.g);
-        for j in 0..g.len() {
+        stage.lanes.each_live_lane(|j| {
             w.middle[j] += w.k[j];
             w.g3[j] = h.mul_add(w.k[j], g[j]);
-        }
+        });
     }
     #[inline(always)]
     fn finish(
@@ -1332,10 +1333,10 @@ impl Rail for GirderLanes {
         end: &StateVec,
         sensed: &mut SensedState,
     ) -> Evaluation {
-        let (g, w) = (stage.g, &*stage.work);
-        for j in 0..g.len() {
-            g[j] = (h / 6.0).mul_add((stage.dg[j] + w.k[j]) + 2.0 * w.middle[j], g[j]);
-        }
+        let (g, w, dg) = (stage.g, &*stage.work, &*stage.dg);
+        stage.lanes.each_live_lane(|j| {
+            g[j] = (h / 6.0).mul_add((dg[j] + w.k[j]) + 2.0 * w.middle[j], g[j]);
+        });
         let at_end = ev.evaluate_on(stage.lanes, t, end, g, stage.under, stage.dg);
         *sensed = ev.sensed_on(stage.lanes, stage.under, end, &at_end);
         at_end
