@@ -716,9 +716,14 @@ impl GirderLanes {
             let mine = (under.even[i] == 1.0) == (S == 0);
             down[i] = if mine { down_load_n[i] } else { 0.0 };
         }
+        // Most of the time the whole bogie is on one beam: the other slot's
+        // beam carries nothing, its generalized forces are zero.
+        let loaded = (0..MAGNETS).any(|i| (under.even[i] == 1.0) == (S == 0));
         let mut force = [0.0; LANES];
-        for n in 0..self.heave_count {
-            force[n] = generalized(&sh[n], &down);
+        if loaded {
+            for n in 0..self.heave_count {
+                force[n] = generalized(&sh[n], &down);
+            }
         }
         group_rates(g, HEAVE[S], &self.heave_rates, &force, dg);
         if self.side_modes {
@@ -729,11 +734,13 @@ impl GirderLanes {
                 roll[i] = down[i] * self.y_m[i];
             }
             let mut force = [0.0; LANES];
-            for n in 0..self.lateral_count {
-                force[n] = generalized(&sh[n], &side);
-            }
-            for n in 0..self.roll_count {
-                force[MAX_GIRDER_SIDE_MODES + n] = generalized(&sh[n], &roll);
+            if loaded {
+                for n in 0..self.lateral_count {
+                    force[n] = generalized(&sh[n], &side);
+                }
+                for n in 0..self.roll_count {
+                    force[MAX_GIRDER_SIDE_MODES + n] = generalized(&sh[n], &roll);
+                }
             }
             group_rates(g, SIDE[S], &self.side_rates, &force, dg);
         }
