@@ -364,42 +364,48 @@ fn main() {
         }
     );
     println!("plant_speed on the girder (ch. 5) at 30 m/s, side by side with the rigid rail (goal: >= 0.5 of its speed)");
+    println!("  (each rail's replay timed in turn, five rounds, the best of each: the host's speed changes alike for all)");
     println!(
-        "  {:<44} {:>10} {:>10} {:>9}",
+        "  {:<52} {:>8} {:>9} {:>6}",
         "rail", "full us", "plant ns", "speed"
     );
-    println!(
-        "  {:<44} {:>10.3} {:>10.0} {:>9.2}",
-        "rigid (the figures above)",
-        best_wall_s / scans * 1e6,
-        plant_s / scans * 1e9,
-        1.0
-    );
-    let mut worst: f64 = 1.0;
-    for (name, everything) in [
-        ("girder, heave modes (Sec. 5.8)", false),
-        ("girder, all: roll, lateral, joints, ISO 8608, wind", true),
-    ] {
-        let rail = Some(girder_track(everything));
-        let recorded = run(&p, &map, 1, Feedback::Sensors, true, rail);
-        let wall_s = best_of_five(|| full_plant_s(&p, &map, &recorded, rail));
-        let alone_s = best_of_five(|| plant_alone_s(&p, &recorded, rail));
-        let ratio = best_wall_s / wall_s;
-        worst = worst.min(ratio);
+    let rails: [(&str, Rail); 3] = [
+        ("rigid", None),
+        ("girder, heave modes (Sec. 5.8)", Some(girder_track(false))),
+        (
+            "girder, all: roll, lateral, joints, ISO 8608, wind",
+            Some(girder_track(true)),
+        ),
+    ];
+    let recorded: Vec<Run> = rails
+        .iter()
+        .map(|(_, rail)| run(&p, &map, 1, Feedback::Sensors, true, *rail))
+        .collect();
+    let (mut full, mut alone) = ([f64::INFINITY; 3], [f64::INFINITY; 3]);
+    for _ in 0..5 {
+        for (k, (_, rail)) in rails.iter().enumerate() {
+            full[k] = full[k].min(full_plant_s(&p, &map, &recorded[k], *rail));
+            alone[k] = alone[k].min(plant_alone_s(&p, &recorded[k], *rail));
+        }
+    }
+    for (k, (name, _)) in rails.iter().enumerate() {
+        let ratio = full[0] / full[k];
         println!(
-            "  {:<44} {:>10.3} {:>10.0} {:>9.2}",
+            "  {:<52} {:>8.3} {:>9.0} {:>6.2}",
             name,
-            wall_s / scans * 1e6,
-            alone_s / scans * 1e9,
+            full[k] / scans * 1e6,
+            alone[k] / scans * 1e9,
             ratio
         );
     }
+    // The goal is the chapter 5 girder's; the options of Sec. 6.2 and the
+    // profiles are printed beside it.
     println!(
         "  {}",
-        if worst >= 0.5 {
-            "girder goal met"
+        if full[0] / full[1] >= 0.5 {
+            "girder goal met (heave modes, Sec. 5.8)"
         } else {
-            "GIRDER GOAL NOT MET"
+            "GIRDER GOAL NOT MET (heave modes, Sec. 5.8)"
         }
     );
 }
