@@ -827,6 +827,39 @@ impl GirderTruth {
 mod tests {
     use super::*;
 
+    /// The design tools' matrices at a vehicle position: each magnet on its
+    /// own beam, the modes' pole-face means (the roll modes' times the
+    /// magnet's y), nothing over a column.
+    #[test]
+    fn the_coupling_at_a_position_is_each_magnets_pole_face_shape_on_its_beam() {
+        let p = BogieParams::odu_bogie().unwrap();
+        let g = GirderModel::of(&p, true);
+        let x: [f64; MAGNETS] = std::array::from_fn(|i| p.layout.magnets[i].x);
+        let y: [f64; MAGNETS] = std::array::from_fn(|i| p.layout.magnets[i].y);
+        // Over joint 1: the front and middle magnets on beam 1 (the middle
+        // ones over its column), the rear ones on beam 0.
+        let c = g.coupling_at(g.period_m, &x, &y);
+        assert_eq!(c.beam, [1, 1, 1, 1, 0, 0]);
+        for (m, mode) in g.modes.iter().enumerate() {
+            for i in 0..MAGNETS {
+                let (phi, slope) = g.pole_face_shape(mode.n, g.period_m + x[i]);
+                let (v, l) = (c.vertical[m][i], c.lateral[m][i]);
+                match mode.kind {
+                    ModeKind::Heave => {
+                        assert_eq!((v, l, c.vertical_slope[m][i]), (phi, 0.0, slope))
+                    }
+                    ModeKind::Roll => assert_eq!((v, l), (y[i] * phi, 0.0)),
+                    ModeKind::Lateral => {
+                        assert_eq!((v, l, c.lateral_slope[m][i]), (0.0, phi, slope))
+                    }
+                }
+            }
+            // Magnets 3 and 4 stand over the column: no coupling.
+            assert_eq!((c.vertical[m][2], c.lateral[m][3]), (0.0, 0.0));
+        }
+        assert_eq!(g.modes.len(), 5 + 3 + 3);
+    }
+
     #[test]
     fn the_series_cosine_and_sine_are_std_to_a_few_ulp() {
         for k in 0..=1000 {
