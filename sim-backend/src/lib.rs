@@ -8,14 +8,17 @@ mod aligned;
 pub mod butterworth;
 pub mod disturbance;
 pub mod faults;
+pub mod girder;
 mod isa;
 pub mod model;
 pub mod noise;
 pub mod plant;
 pub mod remote;
+pub mod ride_quality;
 pub mod scenario;
 pub mod sensors;
 pub mod sim_daq;
+pub mod track;
 
 pub use disturbance::Disturbances;
 pub use faults::{FaultSchedule, InjectedFault, SafetyLog, ScheduledFault, SensorKind};
