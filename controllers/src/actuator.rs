@@ -27,7 +27,7 @@
 
 use maglev_calibration::MagnetModel;
 
-use crate::pid::{Pid, PidGains};
+use crate::pid::{LoopTap, Pid, PidGains};
 
 /// Gains of the flux inner loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -121,5 +121,10 @@ impl Actuator {
         if let Some(pi) = &mut self.flux_loop {
             pi.visit_state(f);
         }
+    }
+
+    /// The flux loop's break point, if there is a flux loop.
+    pub fn flux_tap(&mut self) -> Option<&mut LoopTap> {
+        self.flux_loop.as_mut().map(Pid::tap)
     }
 }

@@ -29,9 +29,9 @@
 use nalgebra::DMatrix;
 
 use crate::actuator::Actuator;
-use crate::controller::{Controller, FrontEnd};
+use crate::controller::{Controller, FrontEnd, LoopId};
 use crate::geometry::{Geometry, Mode};
-use crate::pid::Pid;
+use crate::pid::{LoopTap, Pid};
 use crate::types::{Commands, Measurements, Setpoints, LATERALS, MAGNETS};
 
 /// Measurements T1 reads: six gaps (zero columns for inactive magnets) and
@@ -238,6 +238,19 @@ impl Controller for Centralized {
         for i in 0..MAGNETS {
             if self.geometry.active[i] {
                 self.actuators[i].visit_state(f);
+            }
+        }
+    }
+
+    fn visit_loops(&mut self, f: &mut dyn FnMut(LoopId, &mut LoopTap)) {
+        for k in 0..self.mode_count {
+            f(LoopId::Mode(self.modes[k]), self.pids[k].tap());
+        }
+        for i in 0..MAGNETS {
+            if self.geometry.active[i] {
+                if let Some(tap) = self.actuators[i].flux_tap() {
+                    f(LoopId::Flux(i), tap);
+                }
             }
         }
     }

@@ -2,7 +2,37 @@
 //! front end they share (filters on the gaps, lasers and Hall sensors).
 
 use crate::filters::{FilterSpec, SignalFilter};
+use crate::geometry::Mode;
+use crate::pid::LoopTap;
 use crate::types::{Commands, Measurements, Setpoints, LATERALS, MAGNETS};
+
+/// A loop of a controller, as the analysis breaks it (`visit_loops`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum LoopId {
+    /// The decentralized gap loop of the magnet at this 0-based index.
+    Gap(usize),
+    /// A centralized modal loop.
+    Mode(Mode),
+    /// The flux inner loop of the magnet at this 0-based index.
+    Flux(usize),
+}
+
+impl LoopId {
+    /// Whether this is an outer (gap or modal) loop, not a flux inner loop.
+    pub fn is_outer(self) -> bool {
+        !matches!(self, LoopId::Flux(_))
+    }
+}
+
+impl std::fmt::Display for LoopId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LoopId::Gap(i) => write!(f, "gap loop of magnet {}", i + 1),
+            LoopId::Mode(m) => write!(f, "{} loop", m.name()),
+            LoopId::Flux(i) => write!(f, "flux loop of magnet {}", i + 1),
+        }
+    }
+}
 
 /// A levitation controller: decentralized or centralized, with or without
 /// the flux inner loop. All state is created by the constructor; `step`
@@ -21,6 +51,11 @@ pub trait Controller: Send {
     /// Visits every state variable in a fixed order. The linear analysis
     /// uses it to linearize the very code that runs (`analysis`).
     fn visit_state(&mut self, f: &mut dyn FnMut(&mut f64));
+    /// Visits the break point of every loop (outer loops, then flux loops,
+    /// in a fixed order): the analysis reads each loop's output there and
+    /// injects a signal, to take the margins of one loop with the others
+    /// closed and the root loci over a gain on the outer loops.
+    fn visit_loops(&mut self, f: &mut dyn FnMut(LoopId, &mut LoopTap));
 }
 
 /// The filter chains of every measured signal the laws use.

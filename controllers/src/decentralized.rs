@@ -15,9 +15,9 @@
 //! that opens raises the lift, the dissertation's "positive feedback").
 
 use crate::actuator::Actuator;
-use crate::controller::{Controller, FrontEnd};
+use crate::controller::{Controller, FrontEnd, LoopId};
 use crate::geometry::Geometry;
-use crate::pid::Pid;
+use crate::pid::{LoopTap, Pid};
 use crate::types::{Commands, Measurements, Setpoints, MAGNETS};
 
 pub struct Decentralized {
@@ -83,6 +83,17 @@ impl Controller for Decentralized {
             if self.geometry.active[i] {
                 self.pids[i].visit_state(f);
                 self.actuators[i].visit_state(f);
+            }
+        }
+    }
+
+    fn visit_loops(&mut self, f: &mut dyn FnMut(LoopId, &mut LoopTap)) {
+        for i in self.geometry.active_indices() {
+            f(LoopId::Gap(i), self.pids[i].tap());
+        }
+        for i in self.geometry.active_indices() {
+            if let Some(tap) = self.actuators[i].flux_tap() {
+                f(LoopId::Flux(i), tap);
             }
         }
     }

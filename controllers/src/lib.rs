@@ -11,14 +11,16 @@ pub mod analysis;
 pub mod centralized;
 pub mod controller;
 pub mod decentralized;
+pub mod eigen;
 pub mod filters;
 pub mod gains;
+pub mod gate;
 pub mod geometry;
 pub mod linear;
 pub mod pid;
 pub mod types;
 
-pub use controller::Controller;
+pub use controller::{Controller, LoopId};
 pub use gains::{build_controller, gain_file_path, GainFile, Scheme, CONFIGURATIONS};
 pub use geometry::{stagger_offsets_m, Geometry, Mode};
 pub use types::{Commands, Measurements, Setpoints, LATERALS, MAGNETS};

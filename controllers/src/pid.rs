@@ -16,7 +16,10 @@
 //! - the output `u[k] = P[k] + I[k] + D[k]` is clamped to `[min, max]`;
 //! - the reference passes through a rate limiter (`r_eff` moves towards
 //!   the commanded `r` by at most `rate Ts` a tick), so a setpoint step
-//!   becomes a ramp without a bump.
+//!   becomes a ramp without a bump;
+//! - a [`LoopTap`] after the clamp: the loop's break point for the
+//!   analysis (`analysis::LoopModel`), which reads the output there and adds
+//!   an injection (zero in operation).
 
 /// The gains and limits of one PID.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,6 +35,26 @@ pub struct PidGains {
     pub setpoint_rate_per_s: f64,
 }
 
+/// Where the analysis breaks a loop (the loop-at-a-time margins, the MIMO
+/// root loci over a gain scalar): the loop's output as computed this tick,
+/// and a signal added to it. In operation the injection stays zero.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LoopTap {
+    /// The loop's output this tick, before the injection.
+    pub output: f64,
+    /// Added to the output (zero but in the analysis).
+    pub injection: f64,
+}
+
+impl LoopTap {
+    /// Records `output` and returns it with the injection added.
+    #[inline]
+    pub fn pass(&mut self, output: f64) -> f64 {
+        self.output = output;
+        output + self.injection
+    }
+}
+
 /// A PID with its state; `Copy`, no heap.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pid {
@@ -41,6 +64,7 @@ pub struct Pid {
     derivative: f64,
     last_measurement: f64,
     reference: f64,
+    tap: LoopTap,
 }
 
 impl Pid {
@@ -52,6 +76,7 @@ impl Pid {
             derivative: 0.0,
             last_measurement: 0.0,
             reference: 0.0,
+            tap: LoopTap::default(),
         }
     }
 
@@ -91,7 +116,7 @@ impl Pid {
         if !pushing_out {
             self.integral = (self.integral + g.ki * self.sample_s * error).clamp(lo, hi);
         }
-        output
+        self.tap.pass(output)
     }
 
     /// The reference the loop is following now (after the rate limit).
@@ -101,6 +126,11 @@ impl Pid {
 
     pub fn integral(&self) -> f64 {
         self.integral
+    }
+
+    /// The loop's break point (analysis only).
+    pub fn tap(&mut self) -> &mut LoopTap {
+        &mut self.tap
     }
 
     /// Visits every state variable in a fixed order (for linearization).
