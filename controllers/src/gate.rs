@@ -167,6 +167,32 @@ pub fn loop_field(id: LoopId) -> String {
     }
 }
 
+/// The gains of a loop as the gain file writes them (the refusal's value).
+fn loop_gains_text(gains: &GainFile, id: LoopId) -> String {
+    let pid = match id {
+        LoopId::Gap(_) => gains.gap_loop,
+        LoopId::Mode(m) => gains
+            .modes
+            .as_ref()
+            .and_then(|g| g.listed().into_iter().find(|(k, _)| *k == m))
+            .map(|(_, g)| g),
+        LoopId::Flux(_) => {
+            return gains.flux_loop.map_or_else(String::new, |f| {
+                format!(
+                    "kp_a_per_wb = {}, ki_a_per_wb_s = {}",
+                    f.kp_a_per_wb, f.ki_a_per_wb_s
+                )
+            })
+        }
+    };
+    pid.map_or_else(String::new, |g| {
+        format!(
+            "kp_per_s2 = {}, ki_per_s3 = {}, kd_per_s = {}",
+            g.kp_per_s2, g.ki_per_s3, g.kd_per_s
+        )
+    })
+}
+
 /// Names of the plant's generalized coordinates (`linear` order).
 fn coordinate_names(params: &BogieParams) -> Vec<String> {
     let mut v = vec!["heave".to_string(), "roll".into(), "pitch".into()];
@@ -306,22 +332,23 @@ pub fn check_stability(
     for gap_m in floors.gaps(floors.pole_step_m) {
         let model = model_at(gap_m)?;
         let cl = model.closed_loop();
+        // The largest |lambda|; of a conjugate pair, the one above the axis.
         let worst = cl
             .eigenvalues
             .iter()
             .copied()
-            .max_by(|a, b| a.norm().total_cmp(&b.norm()));
+            .max_by(|a, b| a.norm().total_cmp(&b.norm()).then(a.im.total_cmp(&b.im)));
         let Some(worst) = worst else { continue };
         if worst.norm() >= 1.0 {
             let origin = pole_origin(params, &model, worst);
-            let field = origin
-                .loops
-                .first()
-                .map_or_else(|| "scheme".to_string(), |id| loop_field(*id));
+            let (field, value) = origin.loops.first().map_or_else(
+                || ("scheme".to_string(), format!("{:?}", gains.scheme)),
+                |id| (loop_field(*id), loop_gains_text(gains, *id)),
+            );
             let loop_name = origin.loops_text();
             return Err(GateRefusal {
                 field,
-                value: "(the gains of this loop)".into(),
+                value,
                 problem: format!(
                     "the discrete closed loop is unstable at a gap of {:.1} mm: pole {}, moved most \
                      by the {loop_name}, its eigenvector mostly {} (maglev-stability and \
@@ -345,7 +372,7 @@ pub fn check_stability(
         for (id, m) in model.margins() {
             let refuse = |what: String| GateRefusal {
                 field: loop_field(id),
-                value: "(the gains of this loop)".into(),
+                value: loop_gains_text(gains, id),
                 problem: format!(
                     "the {id} at a gap of {:.1} mm {what} (the daemon config's [stability] floors)",
                     gap_m * 1e3

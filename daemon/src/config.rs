@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use maglev_calibration::{read_toml, Checker, FileError};
+use maglev_controllers::gate::StabilityFloors;
 use serde::{Deserialize, Serialize};
 
 use crate::interlock::{Fault, Reaction};
@@ -30,6 +31,10 @@ pub struct Config {
     pub interlocks: InterlocksConfig,
     /// Which backends refuse to run on the nominal curves.
     pub require_sensor_calibration: RequireSensorCalibration,
+    /// The stability gate every gain file passes before `check`, `run`
+    /// and `serve`'s start: the discrete closed loop stable over the
+    /// operating range of gaps, every loop's margins above these floors.
+    pub stability: StabilityFloors,
 }
 
 /// Per backend, whether a run needs a sensor calibration file. The lab's
@@ -274,6 +279,7 @@ impl Default for Config {
             interlocks: InterlocksConfig::default(),
             sensor_calibration: None,
             require_sensor_calibration: RequireSensorCalibration::default(),
+            stability: StabilityFloors::default(),
         }
     }
 }
@@ -386,6 +392,7 @@ impl Config {
             self.require_sensor_calibration.comedi,
             "must be true: the lab's sensors are not their data sheets' curves, so the comedi backend never runs on nominal ones",
         );
+        self.stability.check(&mut c, "stability");
         let il = &self.interlocks;
         c.require(
             il.heartbeat_watchdog_s.is_finite() && il.heartbeat_watchdog_s >= 2.0 / l.rate_hz,

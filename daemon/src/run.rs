@@ -2,16 +2,17 @@
 //! file, build the backend and the controller, start the logger and the
 //! loop's thread, relay signals as an abort, and summarize.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use maglev_calibration::sensor_cal::SensorCalibration;
-use maglev_calibration::{sha256_hex, BogieParams, FileError};
-use maglev_controllers::{build_controller, Geometry};
+use maglev_calibration::{sha256_hex, BogieParams, FileError, Loaded};
+use maglev_controllers::gate::{check_stability, GateRefusal, GateReport, StabilityFloors};
+use maglev_controllers::{build_controller, GainFile, Geometry};
 use maglev_drivers::channel_map::MapMode;
 use maglev_drivers::comedi::{hw_check, ComediDaq, HwCheckOptions, OpenOptions};
 use maglev_drivers::{ChannelMap, Daq, SensorModels};
@@ -122,6 +123,8 @@ pub struct Prepared {
     pub sensor_models: SensorModels,
     /// Every fault the simulated bench injects: `RunOptions::faults` and the file's.
     pub faults: FaultSchedule,
+    /// What the stability gate found on the gain file and its degraded one.
+    pub stability: Vec<(PathBuf, GateReport)>,
 }
 
 impl Prepared {
@@ -224,8 +227,33 @@ pub(crate) fn load_sensor_calibration(
     Ok((cal, record("sensor_calibration", path)?, models))
 }
 
+/// The stability gate (controllers' `gate`) on a gain file: its discrete
+/// closed loop over the config's range of gaps and its loops' margins
+/// against the config's floors. Worked out once per process for the same
+/// file, parameters and floors (a few tenths of a second; the tests
+/// prepare the same files many times), other threads waiting meanwhile.
+fn stability_gate(
+    params: &BogieParams,
+    gains: &Loaded<GainFile>,
+    floors: &StabilityFloors,
+) -> Result<GateReport, DaemonError> {
+    type Verdict = Arc<OnceLock<Result<GateReport, GateRefusal>>>;
+    static VERDICTS: OnceLock<Mutex<HashMap<String, Verdict>>> = OnceLock::new();
+    let key = sha256_hex(format!("{params:?}|{:?}|{floors:?}", gains.value).as_bytes());
+    let cell = {
+        let mut map = VERDICTS
+            .get_or_init(Default::default)
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        Arc::clone(map.entry(key).or_default())
+    };
+    cell.get_or_init(|| check_stability(params, &gains.value, floors))
+        .clone()
+        .map_err(|r| FileError::new(&gains.path, r.field, r.value, r.problem).into())
+}
+
 /// Loads and validates the config, parameter, channel map, procedure and
-/// gain files. For the comedi backend the channel map must carry the
+/// gain files (the gain files through the stability gate too). For the comedi backend the channel map must carry the
 /// bogie's safety lines (e-stop, amplifier fault, enable, heartbeat).
 pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
     let (config, config_file) = load_config(opts.config.as_deref())?;
@@ -251,6 +279,11 @@ pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
     let procedure = Procedure::load(&path, &params, opts.backend == Backend::Sim)?;
     // The controller is built once here to validate it; the run builds its own.
     build_controller(&params, &procedure.gains.value, &procedure.gains.path)?;
+    let mut stability = Vec::new();
+    for gains in std::iter::once(&procedure.gains).chain(procedure.degraded.as_ref()) {
+        let report = stability_gate(&params, gains, &config.stability)?;
+        stability.push((gains.path.clone(), report));
+    }
     let mut files = vec![
         record("params", &config.params)?,
         record("channel_map", &config.channel_map)?,
@@ -289,6 +322,7 @@ pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
         files,
         sensor_models,
         faults: FaultSchedule::new(faults),
+        stability,
     })
 }
 
@@ -1039,6 +1073,21 @@ pub fn check(opts: &RunOptions) -> Result<String, DaemonError> {
             f.path.display(),
             f.sha256_hex
         );
+    }
+    let floors = &p.config.stability;
+    for (path, report) in &p.stability {
+        let _ = writeln!(
+            s,
+            "  stability of {} over {:.1}-{:.1} mm (floors {} deg, {} dB):",
+            path.display(),
+            floors.min_gap_m * 1e3,
+            floors.max_gap_m * 1e3,
+            floors.min_phase_margin_deg,
+            floors.min_gain_margin_db
+        );
+        for line in report.text().lines() {
+            let _ = writeln!(s, "    {line}");
+        }
     }
     Ok(s)
 }

@@ -215,3 +215,70 @@ fn a_config_may_require_a_calibration_for_the_simulator_too_but_never_waive_it_f
         "{err}"
     );
 }
+
+/// A copy of a shipped file of `calibration/` with `edit` applied, in `dir`.
+fn edited_copy(dir: &std::path::Path, shipped: &str, edit: impl Fn(String) -> String) -> String {
+    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../calibration")
+        .join(shipped);
+    let text = std::fs::read_to_string(&src).expect("shipped file");
+    let out = dir.join(src.file_name().expect("a file name"));
+    std::fs::write(&out, edit(text)).expect("written");
+    out.to_str().expect("utf-8").to_string()
+}
+
+#[test]
+fn check_and_run_refuse_the_unstable_kp_67_gain_file_naming_the_pole_the_gap_and_the_loop() {
+    // Issue 25: kp_per_s2 = 67 (for 6700) passed validation; its loop cannot
+    // beat the negative spring (1852 s^-2) and the run failed in the lift.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let gains_dir = dir.path().join("gains");
+    std::fs::create_dir(&gains_dir).expect("mkdir");
+    let gains = edited_copy(&gains_dir, "gains/six-decentralized.toml", |t| {
+        t.replace("kp_per_s2 = 6700.0", "kp_per_s2 = 67.0")
+            .replace("degraded = \"four-decentralized.toml\"\n", "")
+    });
+    let procedure = edited_copy(dir.path(), "procedures/six-decentralized.toml", |t| {
+        t.replace("../gains/six-decentralized.toml", &gains)
+    });
+    let (code, _, err) = maglevd(&["check", &procedure]);
+    assert_eq!(code, 2, "{err}");
+    for part in [
+        "six-decentralized.toml: field `gap_loop` = kp_per_s2 = 67",
+        "unstable at a gap of 8.0 mm",
+        "|z| = 1.001",
+        "gap loops of magnets 1, 2, 3, 4, 5, 6",
+        "mostly heave",
+    ] {
+        assert!(err.contains(part), "{part:?} not in {err}");
+    }
+    let log_dir = dir.path().join("runs");
+    let (code, out, run_err) = maglevd(&[
+        "run",
+        &procedure,
+        "--log-dir",
+        log_dir.to_str().expect("utf-8"),
+    ]);
+    assert_eq!(code, 2, "{run_err}");
+    assert_eq!(run_err, err, "run refuses as check does");
+    assert!(out.is_empty() && !log_dir.exists(), "nothing ran: {out}");
+}
+
+#[test]
+fn check_reports_the_stability_of_the_gain_file_and_its_degraded_one() {
+    let (code, out, err) = maglevd(&["check", "six-centralized"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(out.matches("stability of ").count(), 2, "{out}");
+    assert!(out.contains("smallest phase margin"), "{out}");
+    // Floors above what the file gives: refused, naming the loop.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let strict = config_with(dir.path(), |t| {
+        t.replace("min_phase_margin_deg = 15.0", "min_phase_margin_deg = 40.0")
+    });
+    let (code, _, err) = maglevd(&["check", "six-centralized", "--config", &strict]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("field `modes.pitch`") && err.contains("phase margin"),
+        "{err}"
+    );
+}
