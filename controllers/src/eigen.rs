@@ -43,6 +43,109 @@ pub fn left_eigenvector(m: &DMatrix<f64>, lambda: C64) -> DVector<C64> {
     right_eigenvector(&m.transpose(), lambda).map(|x| x.conj())
 }
 
+/// Every eigenvalue of `m` with its right eigenvector (unit norm), from
+/// one real Schur decomposition `m = Q T Q^T`: the eigenvector of the
+/// quasi-triangular `T` by back substitution (O(n^2) each), times `Q`.
+/// Where two eigenvalues coincide the substitution's pivot is floored at
+/// `1e-14 |T|`, which gives a vector of their common eigenspace.
+pub fn eigenpairs(m: &DMatrix<f64>) -> Vec<(C64, DVector<C64>)> {
+    let n = m.nrows();
+    if n == 0 {
+        return Vec::new();
+    }
+    let (q, t) = m.clone().schur().unpack();
+    let tiny = 1e-14 * t.amax().max(f64::MIN_POSITIVE);
+    let tc = |r: usize, c: usize| C64::new(t[(r, c)], 0.0);
+    let second_of_block = |i: usize| i > 0 && t[(i, i - 1)] != 0.0;
+    let floor = |d: C64| {
+        if d.norm() < tiny {
+            C64::new(tiny, 0.0)
+        } else {
+            d
+        }
+    };
+    // The diagonal blocks: (start, size).
+    let mut blocks = Vec::new();
+    let mut k = 0;
+    while k < n {
+        let size = if k + 1 < n && t[(k + 1, k)] != 0.0 {
+            2
+        } else {
+            1
+        };
+        blocks.push((k, size));
+        k += size;
+    }
+    let mut out = Vec::with_capacity(n);
+    for &(start, size) in &blocks {
+        let lambdas: Vec<C64> = if size == 1 {
+            vec![tc(start, start)]
+        } else {
+            let (a, b, c, d) = (
+                t[(start, start)],
+                t[(start, start + 1)],
+                t[(start + 1, start)],
+                t[(start + 1, start + 1)],
+            );
+            let half_trace = 0.5 * (a + d);
+            let val = 0.5 * (a - d);
+            let im = (-(b * c + val * val)).max(0.0).sqrt();
+            vec![C64::new(half_trace, im), C64::new(half_trace, -im)]
+        };
+        for lambda in lambdas {
+            let mut y = vec![C64::new(0.0, 0.0); n];
+            let last = start + size - 1;
+            if size == 1 {
+                y[start] = C64::new(1.0, 0.0);
+            } else {
+                let (a, b) = (tc(start, start) - lambda, tc(start, start + 1));
+                let (c, d) = (tc(start + 1, start), tc(start + 1, start + 1) - lambda);
+                if a.norm() + b.norm() >= c.norm() + d.norm() {
+                    y[start] = b;
+                    y[start + 1] = -a;
+                } else {
+                    y[start] = -d;
+                    y[start + 1] = c;
+                }
+            }
+            let rhs = |y: &[C64], i: usize| -> C64 {
+                let mut s = C64::new(0.0, 0.0);
+                for j in i + 1..=last {
+                    s -= tc(i, j) * y[j];
+                }
+                s
+            };
+            let mut i = start;
+            while i > 0 {
+                let r = i - 1;
+                if second_of_block(r) {
+                    // A 2x2 block at rows r-1, r: solve it jointly.
+                    let p = r - 1;
+                    let (a, b) = (tc(p, p) - lambda, tc(p, r));
+                    let (c, d) = (tc(r, p), tc(r, r) - lambda);
+                    // y_r is still zero, so rhs(p) sums over the rows below the block only.
+                    let (e, f) = (rhs(&y, p), rhs(&y, r));
+                    let det = floor(a * d - b * c);
+                    y[p] = (e * d - b * f) / det;
+                    y[r] = (a * f - c * e) / det;
+                    i = p;
+                } else {
+                    y[r] = rhs(&y, r) / floor(tc(r, r) - lambda);
+                    i = r;
+                }
+            }
+            let yv = DVector::from_vec(y);
+            let mut v = q.map(|x| C64::new(x, 0.0)) * yv;
+            let norm = v.norm();
+            if norm > 0.0 {
+                v /= C64::new(norm, 0.0);
+            }
+            out.push((lambda, v));
+        }
+    }
+    out
+}
+
 /// `C (zI - M)^-1 B` for many `z`: `M = Q H Q^T` once, then each `z` costs
 /// a Gaussian elimination of the Hessenberg `zI - H` and one back
 /// substitution per column of `B` (O(n^2) each).
@@ -167,6 +270,25 @@ mod tests {
             let u = left_eigenvector(&m, *lambda);
             let l = u.adjoint() * &mc - u.adjoint() * *lambda;
             assert!(l.norm() < 1e-9, "left residual {} at {lambda}", l.norm());
+        }
+    }
+
+    #[test]
+    fn schur_eigenpairs_satisfy_their_equations() {
+        // A 6x6 with two complex pairs and a repeated real eigenvalue.
+        let mut m = DMatrix::zeros(6, 6);
+        m.view_mut((0, 0), (4, 4)).copy_from(&sample());
+        m[(4, 4)] = 0.3;
+        m[(5, 5)] = 0.3;
+        m[(4, 1)] = 0.2;
+        m[(0, 5)] = -0.4;
+        m[(5, 2)] = 0.1;
+        let mc = m.map(|v| C64::new(v, 0.0));
+        let pairs = eigenpairs(&m);
+        assert_eq!(pairs.len(), 6);
+        for (lambda, v) in pairs {
+            let r = &mc * &v - &v * lambda;
+            assert!(r.norm() < 1e-9, "residual {} at {lambda}", r.norm());
         }
     }
 

@@ -194,7 +194,7 @@ fn loop_gains_text(gains: &GainFile, id: LoopId) -> String {
 }
 
 /// Names of the plant's generalized coordinates (`linear` order).
-fn coordinate_names(params: &BogieParams) -> Vec<String> {
+pub fn coordinate_names(params: &BogieParams) -> Vec<String> {
     let mut v = vec!["heave".to_string(), "roll".into(), "pitch".into()];
     v.extend(params.flexible_modes.modes.iter().map(|m| m.name.clone()));
     v.extend(["lateral".to_string(), "yaw".into()]);
@@ -203,7 +203,7 @@ fn coordinate_names(params: &BogieParams) -> Vec<String> {
 
 /// Each coordinate's largest gap or lateral displacement per unit (m per
 /// unit), so the positions of an eigenvector compare in metres.
-fn coordinate_reach(params: &BogieParams) -> [f64; COORDS] {
+pub fn coordinate_reach(params: &BogieParams) -> [f64; COORDS] {
     let half_track = params.layout.half_track_m;
     let half_base = params.layout.half_base_m;
     let mut r = [
@@ -213,6 +213,16 @@ fn coordinate_reach(params: &BogieParams) -> [f64; COORDS] {
         r[3 + k] = m.shape.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
     }
     r
+}
+
+/// The plant coordinate (index in `linear` order) an eigenvector of a
+/// [`LoopModel`] moves most, its positions compared in metres at the
+/// magnets ([`coordinate_reach`]).
+pub fn dominant_coordinate(params: &BogieParams, v: &DVector<Complex<f64>>) -> usize {
+    let reach = coordinate_reach(params);
+    (0..COORDS)
+        .max_by(|&a, &b| (v[a].norm() * reach[a]).total_cmp(&(v[b].norm() * reach[b])))
+        .unwrap_or(0)
 }
 
 /// A closed-loop pole and what it belongs to: the loops whose gains move
@@ -284,12 +294,7 @@ pub fn pole_origin(params: &BogieParams, model: &LoopModel, lambda: Complex<f64>
         .filter(|&j| largest > 0.0 && sensitivity[j] >= 0.9 * largest)
         .map(|j| model.loops[j])
         .collect();
-    let reach = coordinate_reach(params);
-    let names = coordinate_names(params);
-    let coordinate = (0..COORDS)
-        .max_by(|&a, &b| (v[a].norm() * reach[a]).total_cmp(&(v[b].norm() * reach[b])))
-        .map(|k| names[k].clone())
-        .unwrap_or_default();
+    let coordinate = coordinate_names(params)[dominant_coordinate(params, &v)].clone();
     PoleOrigin {
         lambda,
         loops,
