@@ -22,7 +22,9 @@
 //!   command at the same gap (`actuator`).
 //!
 //! The gap setpoints become mode commands through the same T1, and the
-//! lateral and yaw setpoints add to them.
+//! lateral and yaw setpoints add to them. While `Setpoints::lateral_held`
+//! the lateral and yaw loops track their measurement and output nothing
+//! (`Pid::track`): released, they ramp from where the bogie was held.
 
 // Loops run over magnet and mode indices on purpose: the index is the magnet or mode.
 #![allow(clippy::needless_range_loop)]
@@ -195,7 +197,12 @@ impl Controller for Centralized {
         let g = &self.geometry;
         let mut modal_force = [0.0; 6];
         for k in 0..self.mode_count {
-            let accel = self.pids[k].step(measured[k], commanded[k]);
+            let held = sp.lateral_held && !self.modes[k].is_lift_mode();
+            let accel = if held {
+                self.pids[k].track(measured[k])
+            } else {
+                self.pids[k].step(measured[k], commanded[k])
+            };
             modal_force[k] = self.signed_inertia[k] * accel;
             if self.modes[k] == Mode::Heave {
                 modal_force[k] += g.mass_kg * g.gravity_m_s2;

@@ -90,6 +90,14 @@ impl Pid {
         self.integral = integral.clamp(self.gains.output_min, self.gains.output_max);
     }
 
+    /// One tick with the loop not acting (its plant held by something
+    /// else): it follows the measurement `y` (reference at `y`, integrator
+    /// and derivative empty) and outputs zero, so it stores no demand.
+    pub fn track(&mut self, y: f64) -> f64 {
+        self.reset(y, y, 0.0);
+        self.tap.pass(0.0)
+    }
+
     /// One tick: the measurement `y` and the commanded reference `r`.
     pub fn step(&mut self, y: f64, r: f64) -> f64 {
         self.step_within(y, r, self.gains.output_min, self.gains.output_max)

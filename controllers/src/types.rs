@@ -54,6 +54,13 @@ pub struct Setpoints {
     pub lateral_m: f64,
     /// Commanded yaw (rad); centralized only.
     pub yaw_rad: f64,
+    /// The bogie is held laterally (a restraint, as in the lateral release
+    /// of cases 2-a / 2-b, Sec. 4.6.4): the lateral and yaw loops track the
+    /// measurement and output nothing, so they neither wind up against the
+    /// restraint nor store a demand; once released they start from the
+    /// held offset, integrators empty, and ramp their reference to the
+    /// command at the setpoint rate (bumpless). Centralized only.
+    pub lateral_held: bool,
 }
 
 impl Setpoints {
@@ -63,6 +70,7 @@ impl Setpoints {
             gap_m: [gap_m; MAGNETS],
             lateral_m: 0.0,
             yaw_rad: 0.0,
+            lateral_held: false,
         }
     }
 }

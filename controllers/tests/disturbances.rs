@@ -178,3 +178,62 @@ fn flux_feedback_makes_no_scheme_worse_under_track_gap_variation() {
         );
     }
 }
+
+/// The largest gap error (m, against the nominal gap) of the magnets over
+/// the 2 s after a lateral release, and the lowest coil current in the
+/// second before it: six-centralized held at the 2 mm offset until
+/// the release, telling the controller it is held when `signal` is true.
+fn release_transient(signal: bool) -> (f64, f64) {
+    let p = common::params();
+    let r = &p.disturbances.lateral_release;
+    let d = Disturbances {
+        lateral_release: Some(LateralRelease {
+            offset_m: r.offset_m,
+            release_s: r.release_s,
+        }),
+        ..Default::default()
+    };
+    let mut rig = Rig::new("six-centralized", d, 11);
+    let profile = Profile::standard(&rig.params, f64::INFINITY);
+    let dt = 1.0 / rig.params.sensors.sample_rate_hz;
+    let (mut worst, mut lowest) = (0.0_f64, f64::INFINITY);
+    for _ in 0..((r.release_s + 2.0) / dt).round() as usize {
+        let t = rig.time_s;
+        let mut sp = profile.setpoints(t);
+        sp.lateral_held = signal && t < r.release_s;
+        rig.tick(&sp);
+        let truth = rig.truth();
+        if t > r.release_s - 1.0 && t < r.release_s {
+            for m in truth.magnets.iter() {
+                lowest = lowest.min(m.current_a);
+            }
+        }
+        if t >= r.release_s {
+            for m in truth.magnets.iter() {
+                worst = worst.max((m.gap_m - p.gap.nominal_m).abs());
+            }
+        }
+    }
+    (worst, lowest)
+}
+
+#[test]
+fn a_held_centralized_lateral_loop_does_not_wind_up_and_its_release_is_bumpless() {
+    let (kick, starved) = release_transient(false);
+    let (bumpless, calm) = release_transient(true);
+    println!(
+        "lateral release of 2 mm, six-centralized: gap transient {:.3} mm with the lateral loop \
+         acting against the restraint (lowest coil current {:.2} A before the release), {:.3} mm \
+         with it tracking until the release ({:.2} A)",
+        kick * 1e3,
+        starved,
+        bumpless * 1e3,
+        calm
+    );
+    assert!(
+        bumpless <= 0.3e-3,
+        "release transient {} mm",
+        bumpless * 1e3
+    );
+    assert!(bumpless < kick);
+}

@@ -206,6 +206,15 @@ impl TestInput {
         }
     }
 
+    /// Whether the bogie is held laterally `t_s` into the hold (negative
+    /// before it): the lateral release holds it from the run's start until
+    /// `release_s` into the hold. The sequencer passes it to the controller
+    /// as `Setpoints::lateral_held`, so the centralized lateral and yaw loops
+    /// do not act against the restraint and the release is bumpless.
+    pub fn holds_lateral(&self, t_s: f64) -> bool {
+        matches!(*self, Self::LateralRelease { release_s, .. } if t_s < release_s)
+    }
+
     /// The offset it adds to every active gap setpoint `t_s` into the hold (m).
     pub fn gap_offset_m(&self, t_s: f64) -> f64 {
         use std::f64::consts::PI;
@@ -684,5 +693,21 @@ mod tests {
         // Phase 2 pi (f0 tau + k tau^2 / 2): at tau = 0.5 s, 2 pi (0.25 + 0.8125).
         let want = 0.0002 * (2.0 * std::f64::consts::PI * (0.25 + 0.5 * 6.5 * 0.25_f64)).sin();
         assert!((chirp.gap_offset_m(1.0) - want).abs() < 1e-15);
+    }
+
+    #[test]
+    fn a_lateral_release_holds_the_bogie_from_the_run_start_until_its_release() {
+        let release = TestInput::LateralRelease {
+            offset_m: 0.002,
+            release_s: 1.0,
+        };
+        assert!(release.holds_lateral(-2.5), "in the lift, before the hold");
+        assert!(release.holds_lateral(0.999));
+        assert!(!release.holds_lateral(1.0));
+        let gust = TestInput::PayloadStep {
+            mass_kg: 100.0,
+            start_s: 1.0,
+        };
+        assert!(!gust.holds_lateral(0.0));
     }
 }
