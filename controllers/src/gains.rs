@@ -482,7 +482,7 @@ pub fn build_controller(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn params() -> BogieParams {
@@ -491,6 +491,13 @@ mod tests {
 
     fn shipped_text(name: &str) -> String {
         std::fs::read_to_string(gain_file_path(name)).unwrap()
+    }
+
+    /// `text` with its first `kp_per_s2 = ...` line set to `value`.
+    pub(crate) fn with_first_kp(text: &str, value: &str) -> String {
+        let start = text.find("kp_per_s2 = ").expect("a kp_per_s2 line");
+        let end = start + text[start..].find('\n').expect("a line end");
+        format!("{}kp_per_s2 = {value}{}", &text[..start], &text[end..])
     }
 
     fn parse(text: &str) -> Result<GainFile, FileError> {
@@ -576,8 +583,7 @@ mod tests {
 
     #[test]
     fn a_negative_gain_is_refused_naming_its_field() {
-        let text =
-            shipped_text("six-centralized").replacen("kp_per_s2 = 2240.0", "kp_per_s2 = -5.0", 1);
+        let text = with_first_kp(&shipped_text("six-centralized"), "-5.0");
         let e = parse(&text).unwrap_err();
         assert_eq!(e.field, "modes.heave.kp_per_s2");
         assert_eq!(e.value, "-5");

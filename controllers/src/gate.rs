@@ -436,12 +436,12 @@ mod tests {
     use super::*;
     use crate::gains::gain_file_path;
 
-    fn edited(name: &str, from: &str, to: &str) -> GainFile {
+    /// A shipped file with its first kp set to `kp` (issue 25: 67 for 6700).
+    fn with_kp(name: &str, kp: &str) -> GainFile {
         let text = std::fs::read_to_string(gain_file_path(name)).unwrap();
-        assert!(text.contains(from), "{name} has no {from}");
+        let text = crate::gains::tests::with_first_kp(&text, kp);
         let p = BogieParams::odu_bogie().unwrap();
-        let g: GainFile =
-            maglev_calibration::parse_toml(&text.replacen(from, to, 1), "t.toml".as_ref()).unwrap();
+        let g: GainFile = maglev_calibration::parse_toml(&text, "t.toml".as_ref()).unwrap();
         g.validate(&p, "t.toml".as_ref()).unwrap();
         g
     }
@@ -449,11 +449,7 @@ mod tests {
     #[test]
     fn a_gap_loop_too_weak_for_the_negative_spring_is_refused_naming_pole_gap_and_loop() {
         let p = BogieParams::odu_bogie().unwrap();
-        let g = edited(
-            "six-decentralized",
-            "kp_per_s2 = 6700.0",
-            "kp_per_s2 = 67.0",
-        );
+        let g = with_kp("six-decentralized", "67.0");
         let e = check_stability(&p, &g, &StabilityFloors::default()).unwrap_err();
         println!("{}: {}", e.field, e.problem);
         assert_eq!(e.field, "gap_loop");

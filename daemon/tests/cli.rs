@@ -235,7 +235,9 @@ fn check_and_run_refuse_the_unstable_kp_67_gain_file_naming_the_pole_the_gap_and
     let gains_dir = dir.path().join("gains");
     std::fs::create_dir(&gains_dir).expect("mkdir");
     let gains = edited_copy(&gains_dir, "gains/six-decentralized.toml", |t| {
-        t.replace("kp_per_s2 = 6700.0", "kp_per_s2 = 67.0")
+        let kp = t.find("kp_per_s2 = ").expect("the gap loop's kp");
+        let end = kp + t[kp..].find('\n').expect("a line end");
+        format!("{}kp_per_s2 = 67.0{}", &t[..kp], &t[end..])
             .replace("degraded = \"four-decentralized.toml\"\n", "")
     });
     let procedure = edited_copy(dir.path(), "procedures/six-decentralized.toml", |t| {
