@@ -248,6 +248,12 @@ pub struct LoopModel {
     pub dv: DMatrix<f64>,
     pub loops: Vec<LoopId>,
     pub fixed_point_error: f64,
+    /// The rails moving down together by `r` (case 4's track gap
+    /// variation): its two columns enter the state as `r` and `r'` (the
+    /// magnets' forces, the back-EMF and the sensors see the gap less r).
+    pub rail: DMatrix<f64>,
+    /// The six true gaps less r: `gaps X - r`.
+    pub gaps: DMatrix<f64>,
 }
 
 /// The bogie of a gain file linearized at `gap_m`: its geometry's
@@ -317,6 +323,30 @@ pub fn loop_model(
     let mut cv = DMatrix::zeros(nl, n);
     meas(&mut cv, 0, &lc.dv);
     cv.view_mut((0, np + nw), (nl, nc)).copy_from(&lc.cv);
+    // The rail: every gap less r, so the plant sees -A's heave-position
+    // column (the forces' gap dependence) and -A's heave-rate column but
+    // its kinematic 1 (the back-EMF's gap rate); the sensors -C's column.
+    let mut rail_c = DMatrix::zeros(np, 2);
+    rail_c.set_column(0, &(-a.column(0)));
+    rail_c.set_column(1, &(-a.column(crate::linear::COORDS)));
+    rail_c[(0, 1)] = 0.0;
+    let (_, rail_d) = discretize(&a, &rail_c, ts);
+    let mut rail = DMatrix::zeros(n, 2);
+    rail.view_mut((0, 0), (np, 2)).copy_from(&rail_d);
+    let sensed = -c.column(0);
+    if delay == 0 {
+        let into_controller = &lc.b * &sensed;
+        rail.view_mut((np + nw, 0), (nc, 1))
+            .copy_from(&into_controller);
+        let into_plant = &bd * &lc.d * &sensed;
+        let mut col = rail.view_mut((0, 0), (np, 1));
+        col += into_plant;
+    } else {
+        rail.view_mut((np, 0), (OUTPUTS, 1)).copy_from(&sensed);
+    }
+    let mut gaps = DMatrix::zeros(MAGNETS, n);
+    gaps.view_mut((0, 0), (MAGNETS, np))
+        .copy_from(&c.view((0, 0), (MAGNETS, np)));
     Ok(LoopModel {
         gap_m,
         sample_s: ts,
@@ -326,6 +356,8 @@ pub fn loop_model(
         dv: lc.ev,
         loops: lc.loops,
         fixed_point_error: lc.fixed_point_error,
+        rail,
+        gaps,
     })
 }
 
@@ -410,6 +442,18 @@ impl LoopModel {
         w.sort_by(f64::total_cmp);
         w.dedup();
         w
+    }
+
+    /// Each magnet's gap error (true gap less nominal) per unit of a
+    /// sinusoidal rail motion at `w_rad_s`, in steady state (complex
+    /// amplitudes; the rail's own motion included).
+    pub fn rail_response(&self, w_rad_s: f64) -> Vec<Complex<f64>> {
+        let res = Resolvent::new(&self.m, &self.rail, &self.gaps);
+        let z = Complex::from_polar(1.0, w_rad_s * self.sample_s);
+        let t = res.at(z);
+        (0..MAGNETS)
+            .map(|i| t[(i, 0)] + Complex::new(0.0, w_rad_s) * t[(i, 1)] - 1.0)
+            .collect()
     }
 
     /// The loop-at-a-time margins of every loop, with the other loops closed.

@@ -109,11 +109,12 @@ pub fn eigenpairs(m: &DMatrix<f64>) -> Vec<(C64, DVector<C64>)> {
                 }
             }
             let rhs = |y: &[C64], i: usize| -> C64 {
-                let mut s = C64::new(0.0, 0.0);
-                for j in i + 1..=last {
-                    s -= tc(i, j) * y[j];
-                }
-                s
+                y.iter()
+                    .enumerate()
+                    .take(last + 1)
+                    .skip(i + 1)
+                    .map(|(j, yj)| -tc(i, j) * yj)
+                    .sum()
             };
             let mut i = start;
             while i > 0 {

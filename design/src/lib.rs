@@ -4,7 +4,14 @@
 //! inductance and flux laws (`maglev_calibration::MagnetModel`), and the
 //! design of the shipped gain files from declared closed-loop targets.
 
+pub mod figures;
+pub mod flux;
+pub mod lqr;
+pub mod lti;
+pub mod measures;
+pub mod pair;
 pub mod place;
+pub mod plot;
 pub mod poles;
 pub mod targets;
 pub mod writer;

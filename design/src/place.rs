@@ -310,16 +310,23 @@ pub fn round4(v: f64) -> f64 {
 }
 
 /// The poles of `all` nearest to `previous` (one per target, each pole
-/// used once, of the target's kind), nearest pairs first: the targets'
-/// poles followed by continuity through small changes of the gains, where
-/// nearly equal poles of different coordinates (the integrators of heave,
-/// roll and pitch) could trade their eigenvectors' labels.
+/// used once, of the target's kind), cheapest first with [`assign`]'s
+/// label penalty: the targets' poles followed by continuity through small
+/// changes of the gains, where nearly equal poles of different coordinates
+/// (the integrators of heave, roll and pitch) could trade their
+/// eigenvectors' labels.
 fn tracked(targets: &[TargetPole], previous: &[Complex<f64>], all: &[Pole]) -> Vec<Complex<f64>> {
     let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
     for (t, target) in targets.iter().enumerate() {
         for (k, p) in all.iter().enumerate() {
             if p.is_real() != target.is_pair {
-                candidates.push(((p.s - previous[t]).norm(), t, k));
+                let label = if p.coordinate == target.coordinate {
+                    0.0
+                } else {
+                    0.05
+                };
+                let moved = (p.s - previous[t]).norm() / target.s.norm();
+                candidates.push((moved + label, t, k));
             }
         }
     }
