@@ -575,6 +575,35 @@ pub fn margins_of_response(w: &[f64], g: &[Complex<f64>]) -> Option<LoopMargins>
 /// filter times the sensor delay times the ZOH-sampled plant
 /// `k_phi_I K_A / (L s + K_A + R)` (Phi per current command at fixed gap).
 /// [`LoopModel::margins`] gives the same loop inside the whole bogie.
+/// One magnet's flux-loop plant at a gap: the flux per ampere (`k_phi_I`,
+/// Eq. 4.25 times the pole area) and the coil behind its amplifier.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FluxPlant {
+    pub wb_per_a: f64,
+    pub inductance_h: f64,
+    pub amp_gain_v_per_a: f64,
+    pub resistance_ohm: f64,
+}
+
+impl FluxPlant {
+    /// The amplifier-coil pole `(K_A + R) / L` (rad/s).
+    pub fn coil_pole_rad_s(&self) -> f64 {
+        (self.amp_gain_v_per_a + self.resistance_ohm) / self.inductance_h
+    }
+}
+
+/// The flux-loop plant of the first active magnet of `geometry` at `gap_m`.
+pub fn flux_plant(params: &BogieParams, geometry: &Geometry, gap_m: f64) -> Option<FluxPlant> {
+    let magnet = MagnetModel::new(&params.magnet);
+    let s = geometry.stagger_m[geometry.active_indices().next()?];
+    Some(FluxPlant {
+        wb_per_a: magnet.flux_wb(magnet.flux_density_t(1.0, gap_m, s)),
+        inductance_h: magnet.inductance_h(gap_m, s),
+        amp_gain_v_per_a: params.amplifier.gain_v_per_a,
+        resistance_ohm: params.magnet.coil_resistance_ohm,
+    })
+}
+
 pub fn flux_loop_margins(
     params: &BogieParams,
     gains: &GainFile,
@@ -582,20 +611,12 @@ pub fn flux_loop_margins(
     delay: usize,
 ) -> Option<LoopMargins> {
     let f = gains.flux_loop?;
-    let magnet = MagnetModel::new(&params.magnet);
     let ts = 1.0 / params.sensors.sample_rate_hz;
     let geometry = Geometry::new(params, &gains.magnets, gains.stagger).ok()?;
-    let i = geometry.active_indices().next()?;
-    let s = geometry.stagger_m[i];
-    let k_phi_i = magnet.flux_wb(magnet.flux_density_t(1.0, gap_m, s));
-    let l = magnet.inductance_h(gap_m, s);
-    let (ka, r) = (
-        params.amplifier.gain_v_per_a,
-        params.magnet.coil_resistance_ohm,
-    );
-    let alpha = (ka + r) / l;
-    let p = (-alpha * ts).exp();
-    let dc = k_phi_i * ka / (ka + r);
+    let c = flux_plant(params, &geometry, gap_m)?;
+    let (ka, r) = (c.amp_gain_v_per_a, c.resistance_ohm);
+    let p = (-c.coil_pole_rad_s() * ts).exp();
+    let dc = c.wb_per_a * ka / (ka + r);
     let filter = gains.filters.flux.spec();
     let lp = filter
         .lowpass_hz

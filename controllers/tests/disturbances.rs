@@ -94,17 +94,23 @@ fn centralized_holds_the_gust_smaller_than_decentralized_and_removes_it() {
     assert!(cen.removed_after_s.is_some_and(|s| s < 3.0));
 }
 
-/// Peak-to-peak lateral displacement over the last second before `end_s`.
-fn release(config: &str) -> (f64, f64) {
-    let p = common::params();
+/// The parameter file's lateral release (case 2): 2 mm held until 6 s.
+fn lateral_release(p: &maglev_calibration::BogieParams) -> Disturbances {
     let r = &p.disturbances.lateral_release;
-    let d = Disturbances {
+    Disturbances {
         lateral_release: Some(LateralRelease {
             offset_m: r.offset_m,
             release_s: r.release_s,
         }),
         ..Default::default()
-    };
+    }
+}
+
+/// Peak-to-peak lateral displacement over the last second before `end_s`.
+fn release(config: &str) -> (f64, f64) {
+    let p = common::params();
+    let r = &p.disturbances.lateral_release;
+    let d = lateral_release(&p);
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     let (mut lo10, mut hi10) = (f64::INFINITY, f64::NEG_INFINITY);
     run(config, d, r.end_s, &mut |t, rig| {
@@ -186,14 +192,7 @@ fn flux_feedback_makes_no_scheme_worse_under_track_gap_variation() {
 fn release_transient(signal: bool) -> (f64, f64) {
     let p = common::params();
     let r = &p.disturbances.lateral_release;
-    let d = Disturbances {
-        lateral_release: Some(LateralRelease {
-            offset_m: r.offset_m,
-            release_s: r.release_s,
-        }),
-        ..Default::default()
-    };
-    let mut rig = Rig::new("six-centralized", d, 11);
+    let mut rig = Rig::new("six-centralized", lateral_release(&p), 11);
     let profile = Profile::standard(&rig.params, f64::INFINITY);
     let dt = 1.0 / rig.params.sensors.sample_rate_hz;
     let (mut worst, mut lowest) = (0.0_f64, f64::INFINITY);

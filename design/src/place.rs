@@ -15,7 +15,7 @@
 //! their comments said 60 and 40 (issue 25).
 
 use maglev_calibration::BogieParams;
-use maglev_controllers::analysis::{loop_model, sensor_delay_samples, LoopModel};
+use maglev_controllers::analysis::{flux_plant, loop_model, sensor_delay_samples, LoopModel};
 use maglev_controllers::gains::{FluxLoopFile, GainFile, LoopGains, ModeGains};
 use maglev_controllers::gate::coordinate_names;
 use maglev_controllers::linear::{NonlinearBogie, COORDS, Y_INDEX};
@@ -117,12 +117,18 @@ pub fn target_poles(params: &BogieParams, t: &Targets) -> Result<Vec<TargetPole>
 }
 
 /// Matches each target to a pole of its kind (real or complex), each pole
-/// used once, cheapest first: the cost is the relative distance, plus 0.05
-/// when the pole's eigenvector moves another coordinate most. Nearly equal
-/// poles of different coordinates (the centralized heave and roll pairs,
-/// both placed at one frequency) mix their eigenvectors; the penalty keeps
-/// the labels where they are clear and lets proximity decide where not.
-pub fn assign<'a>(targets: &[TargetPole], poles: &'a [Pole]) -> Vec<Option<&'a Pole>> {
+/// used once, cheapest first: the cost is the pole's distance from the
+/// target's `reference` over |target|, plus 0.05 when the pole's
+/// eigenvector moves another coordinate most. Nearly equal poles of
+/// different coordinates (the centralized heave and roll pairs, both placed
+/// at one frequency; the integrators of heave, roll and pitch) mix their
+/// eigenvectors; the penalty keeps the labels where they are clear and lets
+/// proximity decide where not. Returns indices into `poles`.
+fn matching(
+    targets: &[TargetPole],
+    reference: &[Complex<f64>],
+    poles: &[Pole],
+) -> Vec<Option<usize>> {
     let mut costs: Vec<(f64, usize, usize)> = Vec::new();
     for (t, target) in targets.iter().enumerate() {
         for (k, p) in poles.iter().enumerate() {
@@ -132,7 +138,8 @@ pub fn assign<'a>(targets: &[TargetPole], poles: &'a [Pole]) -> Vec<Option<&'a P
                 } else {
                     0.05
                 };
-                costs.push((target.error(p.s) + label, t, k));
+                let distance = (p.s - reference[t]).norm() / target.s.norm();
+                costs.push((distance + label, t, k));
             }
         }
     }
@@ -141,11 +148,20 @@ pub fn assign<'a>(targets: &[TargetPole], poles: &'a [Pole]) -> Vec<Option<&'a P
     let mut used = vec![false; poles.len()];
     for (_, t, k) in costs {
         if out[t].is_none() && !used[k] {
-            out[t] = Some(&poles[k]);
+            out[t] = Some(k);
             used[k] = true;
         }
     }
     out
+}
+
+/// Each target's pole: the [`matching`] around the targets themselves.
+pub fn assign<'a>(targets: &[TargetPole], poles: &'a [Pole]) -> Vec<Option<&'a Pole>> {
+    let at: Vec<Complex<f64>> = targets.iter().map(|t| t.s).collect();
+    matching(targets, &at, poles)
+        .into_iter()
+        .map(|k| k.map(|k| &poles[k]))
+        .collect()
 }
 
 /// The gain file of `t` with the gains `x` (in unknowns' order: kp, ki,
@@ -247,17 +263,9 @@ pub fn initial_guess(params: &BogieParams, t: &Targets) -> Result<Vec<f64>, Stri
         ]);
     }
     if let Some(f) = &t.flux_loop {
-        let magnet = maglev_calibration::MagnetModel::new(&params.magnet);
-        let i = geometry.active_indices().next().unwrap_or(0);
-        let s = geometry.stagger_m[i];
-        let k_phi_i = magnet.flux_wb(magnet.flux_density_t(1.0, z0, s));
-        let l = magnet.inductance_h(z0, s);
-        let (ka, r) = (
-            params.amplifier.gain_v_per_a,
-            params.magnet.coil_resistance_ohm,
-        );
-        let kp = 1.3 * f.pair.wn_rad_s * l / (ka * k_phi_i);
-        x.extend([kp, kp * (ka + r) / l]);
+        let c = flux_plant(params, &geometry, z0).ok_or("no active magnet")?;
+        let kp = 1.3 * f.pair.wn_rad_s * c.inductance_h / (c.amp_gain_v_per_a * c.wb_per_a);
+        x.extend([kp, kp * c.coil_pole_rad_s()]);
     }
     Ok(x)
 }
@@ -309,39 +317,13 @@ pub fn round4(v: f64) -> f64 {
     (v * scale).round() / scale
 }
 
-/// The poles of `all` nearest to `previous` (one per target, each pole
-/// used once, of the target's kind), cheapest first with [`assign`]'s
-/// label penalty: the targets' poles followed by continuity through small
-/// changes of the gains, where nearly equal poles of different coordinates
-/// (the integrators of heave, roll and pitch) could trade their
-/// eigenvectors' labels.
+/// The targets' poles followed by continuity through a small change of
+/// the gains: the [`matching`] around where they were (`previous`).
 fn tracked(targets: &[TargetPole], previous: &[Complex<f64>], all: &[Pole]) -> Vec<Complex<f64>> {
-    let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
-    for (t, target) in targets.iter().enumerate() {
-        for (k, p) in all.iter().enumerate() {
-            if p.is_real() != target.is_pair {
-                let label = if p.coordinate == target.coordinate {
-                    0.0
-                } else {
-                    0.05
-                };
-                let moved = (p.s - previous[t]).norm() / target.s.norm();
-                candidates.push((moved + label, t, k));
-            }
-        }
-    }
-    candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut out: Vec<Option<Complex<f64>>> = vec![None; targets.len()];
-    let mut used = vec![false; all.len()];
-    for (_, t, k) in candidates {
-        if out[t].is_none() && !used[k] {
-            out[t] = Some(all[k].s);
-            used[k] = true;
-        }
-    }
-    out.iter()
+    matching(targets, previous, all)
+        .into_iter()
         .zip(previous)
-        .map(|(s, p)| s.unwrap_or(*p))
+        .map(|(k, p)| k.map_or(*p, |k| all[k].s))
         .collect()
 }
 
