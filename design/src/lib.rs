@@ -4,6 +4,7 @@
 //! inductance and flux laws (`maglev_calibration::MagnetModel`), and the
 //! design of the shipped gain files from declared closed-loop targets.
 
+pub mod bogie;
 pub mod figures;
 pub mod flux;
 pub mod lqr;

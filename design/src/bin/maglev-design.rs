@@ -9,6 +9,7 @@ use maglev_calibration::BogieParams;
 use maglev_controllers::analysis::{loop_model, sensor_delay_samples};
 use maglev_controllers::gate::{check_stability, StabilityFloors};
 use maglev_controllers::{gain_file_path, GainFile, CONFIGURATIONS};
+use maglev_design::bogie::{bogie_model, Actuation, BogieConfig};
 use maglev_design::figures;
 use maglev_design::flux::case4;
 use maglev_design::lqr::{with_gains, Gradient, Problem};
@@ -78,6 +79,30 @@ enum Cmd {
         #[arg(long, default_value_t = 0.0)]
         lateral_mm: f64,
     },
+    /// The whole bogie's open-loop linear model at an operating point:
+    /// its poles, continuous or sampled at the loop rate.
+    Bogie {
+        /// The magnets (default: all six).
+        #[arg(long, value_delimiter = ',')]
+        magnets: Option<Vec<usize>>,
+        #[arg(long)]
+        staggered: bool,
+        #[arg(long, default_value_t = 10.0)]
+        gap_mm: f64,
+        #[arg(long, default_value_t = 0.0)]
+        lateral_mm: f64,
+        /// Rigid coordinates only (no flexible modes).
+        #[arg(long)]
+        rigid: bool,
+        #[arg(long, value_enum, default_value = "amplifier")]
+        actuation: ActuationArg,
+        /// The flux loop's gains from this gain file (with --actuation flux-loop).
+        #[arg(long, default_value = "six-decentralized-flux")]
+        flux_gains: String,
+        /// Sampled at the loop rate (ZOH) instead of continuous.
+        #[arg(long)]
+        sampled: bool,
+    },
     /// Writes the README's figures.
     Figures {
         #[arg(long, default_value = "design/figures")]
@@ -109,6 +134,13 @@ enum Cmd {
 enum SchemeArg {
     Decentralized,
     Centralized,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ActuationArg {
+    Voltage,
+    Amplifier,
+    FluxLoop,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -294,6 +326,58 @@ fn run(cli: &Cli, p: &BogieParams) -> Result<bool, String> {
                     "  Niederlinski index (Eq. 2.44): {:.4}",
                     dc.niederlinski_index
                 );
+            }
+            Ok(true)
+        }
+        Cmd::Bogie {
+            magnets,
+            staggered,
+            gap_mm,
+            lateral_mm,
+            rigid,
+            actuation,
+            flux_gains,
+            sampled,
+        } => {
+            let actuation = match actuation {
+                ActuationArg::Voltage => Actuation::Voltage,
+                ActuationArg::Amplifier => Actuation::Amplifier,
+                ActuationArg::FluxLoop => Actuation::FluxLoop(
+                    gains_of(flux_gains, p)?
+                        .1
+                        .flux_loop
+                        .ok_or_else(|| format!("{flux_gains} has no [flux_loop]"))?,
+                ),
+            };
+            let config = BogieConfig {
+                magnets: magnets.clone().unwrap_or_else(|| vec![1, 2, 3, 4, 5, 6]),
+                staggered: *staggered,
+                gap_m: gap_mm * 1e-3,
+                lateral_m: lateral_mm * 1e-3,
+                flexible: !rigid,
+                actuation,
+            };
+            let mut ss = bogie_model(p, &config)?;
+            if *sampled {
+                ss = ss.discretized(1.0 / p.sensors.sample_rate_hz);
+            }
+            let mut poles = ss.poles_s();
+            poles.sort_by(|a, b| b.re.total_cmp(&a.re));
+            if cli.json {
+                let v: Vec<_> = poles.iter().map(|s| json!([s.re, s.im])).collect();
+                println!(
+                    "{}",
+                    json!({"states": ss.states, "inputs": ss.inputs, "outputs": ss.outputs, "poles": v})
+                );
+            } else {
+                println!(
+                    "the bogie at {gap_mm} mm, lateral {lateral_mm} mm: {} states, inputs {}",
+                    ss.a.nrows(),
+                    ss.inputs.join(" ")
+                );
+                for s in poles {
+                    println!("  {:>12.3} {:>+12.3}i", s.re, s.im);
+                }
             }
             Ok(true)
         }
