@@ -22,16 +22,18 @@
 //!   command at the same gap (`actuator`).
 //!
 //! The gap setpoints become mode commands through the same T1, and the
-//! lateral and yaw setpoints add to them.
+//! lateral and yaw setpoints add to them. While `Setpoints::lateral_held`
+//! the lateral and yaw loops track their measurement and output nothing
+//! (`Pid::track`): released, they ramp from where the bogie was held.
 
 // Loops run over magnet and mode indices on purpose: the index is the magnet or mode.
 #![allow(clippy::needless_range_loop)]
 use nalgebra::DMatrix;
 
 use crate::actuator::Actuator;
-use crate::controller::{Controller, FrontEnd, Loss};
+use crate::controller::{Controller, FrontEnd, LoopId, Loss};
 use crate::geometry::{Geometry, Mode};
-use crate::pid::Pid;
+use crate::pid::{LoopTap, Pid};
 use crate::types::{Commands, Measurements, Setpoints, LATERALS, MAGNETS};
 
 /// Measurements T1 reads: six gaps (zero columns for inactive magnets) and
@@ -352,7 +354,12 @@ impl Controller for Centralized {
             if !self.mode_on[k] {
                 continue;
             }
-            let accel = self.pids[k].step(measured[k], commanded[k]);
+            let held = sp.lateral_held && !self.modes[k].is_lift_mode();
+            let accel = if held {
+                self.pids[k].track(measured[k])
+            } else {
+                self.pids[k].step(measured[k], commanded[k])
+            };
             modal_force[k] = self.signed_inertia[k] * accel;
             if self.modes[k] == Mode::Heave {
                 modal_force[k] += g.mass_kg * g.gravity_m_s2;
@@ -436,6 +443,19 @@ impl Controller for Centralized {
         for i in 0..MAGNETS {
             if self.geometry.active[i] {
                 self.actuators[i].visit_state(f);
+            }
+        }
+    }
+
+    fn visit_loops(&mut self, f: &mut dyn FnMut(LoopId, &mut LoopTap)) {
+        for k in 0..self.mode_count {
+            f(LoopId::Mode(self.modes[k]), self.pids[k].tap());
+        }
+        for i in 0..MAGNETS {
+            if self.geometry.active[i] {
+                if let Some(tap) = self.actuators[i].flux_tap() {
+                    f(LoopId::Flux(i), tap);
+                }
             }
         }
     }

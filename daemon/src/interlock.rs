@@ -216,8 +216,9 @@ impl Fault {
 
     /// Whether the fault, raised on one magnet, costs the landing that
     /// magnet: its gap reading (above) or its coil current
-    /// (`current_disagree`: a dead amplifier or an open coil). A degraded
-    /// configuration without it may then take over (`GainFile::degraded`).
+    /// (`current_disagree`: a dead amplifier or an open coil). The
+    /// controller lands on the others (`Controller::lose`), or the loop
+    /// safes off where they cannot share the weight (`unlandable_loss`).
     pub fn loses_magnet(self) -> bool {
         self.distrusts_gap_sensor() || self == Self::CurrentDisagree
     }

@@ -716,6 +716,17 @@ impl Plan {
         (self.min_safe_m + margin, self.max_safe_m - margin)
     }
 
+    /// Whether the hold's test input holds the bogie laterally `t_s` into
+    /// the hold (negative: before it), so the centralized lateral loops
+    /// track instead of acting against the restraint
+    /// (`Setpoints::lateral_held`, `TestInput::holds_lateral`).
+    pub fn lateral_held(&self, t_s: f64) -> bool {
+        self.file
+            .hold
+            .test_input
+            .is_some_and(|ti| ti.holds_lateral(t_s))
+    }
+
     pub fn planned_hold_start_s(&self) -> f64 {
         let f = &self.file;
         f.preflight.settle_s + f.arm.duration_s + f.lift.duration_s + f.lift.settle_s
@@ -1242,6 +1253,7 @@ impl Sequencer {
                     out.reset_controller = true;
                     self.lifted = true;
                     self.sp = Setpoints::common_gap(plan.lift.at(0.0));
+                    self.sp.lateral_held = plan.lateral_held(-1.0);
                 } else if t >= a.timeout_s {
                     self.fail(tick, FailReason::Timeout, None, events);
                 }
@@ -1251,6 +1263,8 @@ impl Sequencer {
                 out.controller_on = true;
                 let l = &f.lift;
                 self.sp = Setpoints::common_gap(plan.lift.at(t));
+                // A lateral release's restraint holds the bogie from the run's start.
+                self.sp.lateral_held = plan.lateral_held(-1.0);
                 if t + 1e-9 >= l.duration_s {
                     let err = worst(active, &m.gap_valid, |i| m.gap_m[i] - plan.nominal_m);
                     let check = Check {
@@ -1289,6 +1303,7 @@ impl Sequencer {
                 }
                 let prev = self.sp;
                 self.sp = Setpoints::common_gap(plan.nominal_m + offset);
+                self.sp.lateral_held = plan.lateral_held(t);
                 for i in 0..MAGNETS {
                     self.sp.gap_m[i] += self.gap_offset(i, tick, dt);
                 }
@@ -1320,6 +1335,7 @@ impl Sequencer {
                 }
                 self.sp.lateral_m = 0.0;
                 self.sp.yaw_rad = 0.0;
+                self.sp.lateral_held = false;
                 if t + 1e-9 >= d.duration_s {
                     let low = worst(active, &m.gap_valid, |i| {
                         (plan.resting_m - d.landed_tolerance_m - m.gap_m[i]).max(0.0)
