@@ -223,6 +223,7 @@ fn serve_cases(config: &str) -> Cases {
         tcp_port: None,
         token_file: None,
         group: None,
+        limits: maglevd::api::Limits::default(),
     };
     let server = {
         let stop = Arc::clone(&stop);

@@ -328,6 +328,73 @@ impl Config {
         c.finish()
     }
 
+    /// Every way this config weakens a safety reaction against the
+    /// built-in table ([`InterlocksConfig::default`], SAFETY.md): a lower
+    /// reaction, a looser limit (every tabled limit trips above it), a
+    /// longer debounce, a slower heartbeat watchdog or thermal model, a
+    /// higher current before the flux check judges, more overruns
+    /// tolerated. Allowed (a test bench may need it), but `maglevd` warns
+    /// at every start and records the list in the log (`maglevd.run`,
+    /// `weakened_safety`).
+    pub fn weakened_safety(&self) -> Vec<String> {
+        let built_in = InterlocksConfig::default();
+        let il = &self.interlocks;
+        let mut out = Vec::new();
+        let mut weaker = Vec::new();
+        let mut more = |field: &str, now: f64, was: f64, unit: &str| {
+            if now > was {
+                out.push(format!(
+                    "{field} = {now}{unit}, looser than the built-in {was}{unit}"
+                ));
+            }
+        };
+        more(
+            "interlocks.heartbeat_watchdog_s",
+            il.heartbeat_watchdog_s,
+            built_in.heartbeat_watchdog_s,
+            " s",
+        );
+        more(
+            "interlocks.coil_thermal_time_constant_s",
+            il.coil_thermal_time_constant_s,
+            built_in.coil_thermal_time_constant_s,
+            " s",
+        );
+        more(
+            "interlocks.gap_flux_min_current_a",
+            il.gap_flux_min_current_a,
+            built_in.gap_flux_min_current_a,
+            " A",
+        );
+        more(
+            "loop.max_consecutive_overruns",
+            f64::from(self.rt_loop.max_consecutive_overruns),
+            f64::from(LoopConfig::default().max_consecutive_overruns),
+            "",
+        );
+        for ((fault, now), (_, was)) in il.entries().iter().zip(built_in.entries().iter()) {
+            let name = fault.name();
+            if let (Some(n), Some(w)) = (now.limit, was.limit) {
+                more(&format!("interlocks.{name}.limit"), n, w, "");
+            }
+            more(
+                &format!("interlocks.{name}.debounce_s"),
+                now.debounce_s,
+                was.debounce_s,
+                " s",
+            );
+            if now.reaction < was.reaction {
+                weaker.push(format!(
+                    "interlocks.{name}.reaction = {}, weaker than the built-in {}",
+                    now.reaction.name(),
+                    was.reaction.name()
+                ));
+            }
+        }
+        out.extend(weaker);
+        out
+    }
+
     pub fn validate(&self, file: &Path) -> Result<(), FileError> {
         let mut c = Checker::new(file);
         let l = &self.rt_loop;
@@ -470,6 +537,22 @@ mod tests {
             e.contains("maglevd.toml") && e.contains("interlocks.gap_mode_residual.limit"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_weakened_reaction_limit_or_debounce_is_named_and_the_shipped_config_has_none() {
+        let (c, _) = Config::load(&default_config_path()).expect("the shipped config");
+        assert!(c.weakened_safety().is_empty(), "{:?}", c.weakened_safety());
+        let mut c = Config::default();
+        c.interlocks.estop.reaction = Reaction::Warn;
+        c.interlocks.lateral_limit.limit = Some(0.008);
+        c.interlocks.gap_flux_disagree.debounce_s = 0.05;
+        c.interlocks.lateral_limit.debounce_s = 0.0; // stricter: not named
+        let w = c.weakened_safety();
+        assert_eq!(w.len(), 3, "{w:?}");
+        assert!(w.iter().any(|l| l == "interlocks.estop.reaction = warn, weaker than the built-in safe_off"), "{w:?}");
+        assert!(w.iter().any(|l| l.starts_with("interlocks.lateral_limit.limit = 0.008")), "{w:?}");
+        assert!(w.iter().any(|l| l.starts_with("interlocks.gap_flux_disagree.debounce_s")), "{w:?}");
     }
 
     #[test]

@@ -253,6 +253,7 @@ fn main() -> ExitCode {
                 tcp_port: tcp,
                 token_file,
                 group,
+                limits: maglevd::api::Limits::default(),
             };
             let path = opts.socket.clone();
             match maglevd::api::serve(opts, stop) {

@@ -636,10 +636,18 @@ impl Plan {
     /// simulated disturbances are scheduled from it.
     /// The gaps a `set_gap` may ask for in the hold: the parameter file's
     /// safe band narrowed by the hold's `max_gap_error_m` on each side, so
-    /// that neither the interlock nor the hold's own check can trip.
+    /// that neither the interlock nor the hold's own check can trip. The
+    /// ends are rounded to whole micrometres (the nearest doubles to them),
+    /// so the documented edges are in (22 mm - 1.5 mm is 0.020499999999999997
+    /// in floating point, 0.0205 here). The operator API narrows this to
+    /// what the hold can reach (`api::gap_limits`).
     pub fn set_gap_range(&self) -> (f64, f64) {
         let margin = self.file.hold.max_gap_error_m;
-        (self.min_safe_m + margin, self.max_safe_m - margin)
+        let micrometres = |m: f64| (m * 1e6).round() / 1e6;
+        (
+            micrometres(self.min_safe_m + margin),
+            micrometres(self.max_safe_m - margin),
+        )
     }
 
     pub fn planned_hold_start_s(&self) -> f64 {

@@ -229,6 +229,9 @@ pub(crate) fn load_sensor_calibration(
 /// bogie's safety lines (e-stop, amplifier fault, enable, heartbeat).
 pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
     let (config, config_file) = load_config(opts.config.as_deref())?;
+    for w in config.weakened_safety() {
+        tracing::warn!(config = %config_file.path.display(), "weakened safety reaction: {w}");
+    }
     let params = load_params(&config, &config_file)?;
     let map = ChannelMap::load(&config.channel_map)?;
     // The out-of-process bench's amplifiers need the heartbeat and enable too.
@@ -535,6 +538,10 @@ impl RunControl {
     /// The software e-stop ([`Command::EStop`]): safe-off at once.
     pub fn estop(&self) {
         self.estop.store(true, Ordering::SeqCst);
+    }
+    /// Whether an e-stop waits to be relayed into the loop.
+    pub fn estop_requested(&self) -> bool {
+        self.estop.load(Ordering::SeqCst)
     }
     /// The operator's acknowledgement ([`Command::Acknowledge`]).
     pub fn acknowledge(&self) {
@@ -911,6 +918,15 @@ fn execute_on<D: Daq + Send + 'static>(
     if let Some(a) = opts.abort_after_s {
         run_metadata.insert("abort_after_s".into(), a.to_string());
     }
+    let weakened = p.config.weakened_safety();
+    run_metadata.insert(
+        "weakened_safety".into(),
+        if weakened.is_empty() {
+            "none".into()
+        } else {
+            weakened.join("; ")
+        },
+    );
     let mut files = vec![p.config_file.clone()];
     files.extend(p.files.iter().cloned());
 
@@ -1029,6 +1045,9 @@ pub fn check(opts: &RunOptions) -> Result<String, DaemonError> {
         "procedure {} is valid: {}",
         p.procedure.name, p.procedure.file.value.description
     );
+    for w in p.config.weakened_safety() {
+        let _ = writeln!(s, "  WARNING weakened safety reaction: {w}");
+    }
     let mut all = vec![&p.config_file];
     all.extend(p.files.iter());
     for f in all {

@@ -215,7 +215,11 @@ fn observers_are_refused_and_control_is_exclusive() {
     assert_eq!(s["you_control"], json!(false));
     let a_id = a.simple("status")["you"]["id"].clone();
     assert_eq!(s["controller"]["id"], a_id);
-    assert_eq!(s["controller"]["pid"], json!(std::process::id()));
+    // Others see who holds control, not its process.
+    // SAFETY: getuid(2) has no preconditions.
+    assert_eq!(s["controller"]["uid"], json!(unsafe { libc::getuid() }));
+    assert_eq!(s["controller"]["pid"], Value::Null, "{s}");
+    assert_eq!(s["clients"], json!(2), "{s}");
     assert_ok(&a.simple("release_control"));
     assert_ok(&b.simple("take_control"));
     // The holder's disconnection releases control.
@@ -501,7 +505,7 @@ fn a_client_that_stops_reading_is_dropped_and_does_not_delay_another() {
         20 * windows.len()
     );
     let s = op.simple("status");
-    assert_eq!(s["clients"].as_array().unwrap().len(), 2, "{s}");
+    assert_eq!(s["clients"], json!(2), "{s}");
 }
 
 #[test]
@@ -626,8 +630,17 @@ fn set_gap_in_the_hold_moves_the_gap_and_out_of_range_or_observers_are_refused()
         }
     }
     assert_err(&obs.req(set(0.0105)), "observe");
-    assert_err(&op.req(set(0.03)), "max_safe_m");
+    assert_err(&op.req(set(0.03)), "skids");
     assert_err(&op.req(set(0.0045)), "min_safe_m");
+    // One corner off the others bends the stiff frame: refused.
+    assert_err(
+        &op.req(json!({"v": 1, "req": "set_gap", "gap_m": 0.0105, "magnet": 1})),
+        "stiffness",
+    );
+    // The ends are inclusive, typed as documented (the last command wins).
+    for edge in [0.0055, 0.0175] {
+        assert_ok(&op.req(set(edge)));
+    }
     let r = op.req(set(0.0112));
     assert_ok(&r);
     // The gaps follow: by the end of the hold they sit near 11.2 mm.

@@ -138,6 +138,7 @@ fn the_operator_lifts_to_the_hold_and_the_estop_latches_in_the_interlock_panel()
         tcp_port: None,
         token_file: None,
         group: None,
+        limits: maglevd::api::Limits::default(),
     };
     let s = Arc::clone(&stop);
     let server = std::thread::spawn(move || serve(opts, s));

@@ -2,8 +2,6 @@
 //! request; replies carry `"v"`, `"ok"` and, when `ok` is false, `"error"`.
 //! A request's `"id"` (any JSON value) is echoed in its reply.
 
-use std::io::{self, BufRead};
-
 use serde_json::{json, Map, Value};
 
 /// The protocol version every request and reply carries as `"v"`.
@@ -61,15 +59,86 @@ pub enum Request {
 
 /// A request line parsed: the request, or the error to reply; the `id` to echo either way.
 pub fn parse_request(line: &[u8]) -> (Option<Value>, Result<Request, String>) {
-    let value: Value = match serde_json::from_slice(line) {
+    let value = match strict_json(line) {
         Ok(v) => v,
-        Err(e) => return (None, Err(format!("malformed JSON: {e}"))),
+        Err(e) => return (None, Err(e)),
     };
     let Value::Object(obj) = value else {
         return (None, Err("a request is a JSON object".into()));
     };
     let id = obj.get("id").cloned();
     (id, request_of(&obj))
+}
+
+/// JSON as serde_json reads it, except that an object naming a key twice
+/// is refused (serde_json keeps the last, so `{"req":"status","req":"start"}`
+/// would mean what the first key does not say), at any depth.
+pub fn strict_json(line: &[u8]) -> Result<Value, String> {
+    use serde::de::DeserializeSeed;
+    let mut de = serde_json::Deserializer::from_slice(line);
+    let v = StrictValue
+        .deserialize(&mut de)
+        .and_then(|v| de.end().map(|()| v))
+        .map_err(|e| format!("malformed JSON: {e}"))?;
+    Ok(v)
+}
+
+/// A [`Value`] whose objects refuse a repeated key.
+struct StrictValue;
+
+impl<'de> serde::de::DeserializeSeed<'de> for StrictValue {
+    type Value = Value;
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<Value, D::Error> {
+        d.deserialize_any(self)
+    }
+}
+
+impl<'de> serde::de::Visitor<'de> for StrictValue {
+    type Value = Value;
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a JSON value")
+    }
+    fn visit_bool<E>(self, v: bool) -> Result<Value, E> {
+        Ok(Value::Bool(v))
+    }
+    fn visit_i64<E>(self, v: i64) -> Result<Value, E> {
+        Ok(Value::from(v))
+    }
+    fn visit_u64<E>(self, v: u64) -> Result<Value, E> {
+        Ok(Value::from(v))
+    }
+    fn visit_f64<E>(self, v: f64) -> Result<Value, E> {
+        Ok(serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number))
+    }
+    fn visit_str<E>(self, v: &str) -> Result<Value, E> {
+        Ok(Value::String(v.to_string()))
+    }
+    fn visit_string<E>(self, v: String) -> Result<Value, E> {
+        Ok(Value::String(v))
+    }
+    fn visit_unit<E>(self) -> Result<Value, E> {
+        Ok(Value::Null)
+    }
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Value, A::Error> {
+        let mut v = Vec::new();
+        while let Some(x) = seq.next_element_seed(StrictValue)? {
+            v.push(x);
+        }
+        Ok(Value::Array(v))
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Value, A::Error> {
+        let mut m = Map::new();
+        while let Some(k) = map.next_key::<String>()? {
+            if m.contains_key(&k) {
+                return Err(serde::de::Error::custom(format!(
+                    "the key \"{k}\" appears twice in one object"
+                )));
+            }
+            let v = map.next_value_seed(StrictValue)?;
+            m.insert(k, v);
+        }
+        Ok(Value::Object(m))
+    }
 }
 
 fn request_of(obj: &Map<String, Value>) -> Result<Request, String> {
@@ -175,55 +244,79 @@ pub fn error_reply(id: Option<Value>, error: impl Into<String>) -> Value {
     Value::Object(obj)
 }
 
-/// What [`read_line_bounded`] read.
+/// What a [`LineSplitter`] found.
 #[derive(Debug, PartialEq, Eq)]
 pub enum Line {
-    /// A line (in the buffer, without its newline; a last line without one counts).
+    /// A line (in the buffer, without its newline).
     Line,
     /// A line longer than the limit, discarded up to its newline.
     TooLong,
-    /// The end of the stream.
-    Eof,
 }
 
-/// Reads one line into `buf` (cleared first), keeping at most `max` bytes:
-/// a longer line is consumed and discarded up to its newline, never buffered.
-pub fn read_line_bounded<R: BufRead>(r: &mut R, buf: &mut Vec<u8>, max: usize) -> io::Result<Line> {
-    buf.clear();
-    let mut overflow = false;
-    let mut any = false;
-    loop {
-        let avail = match r.fill_buf() {
-            Ok(a) => a,
-            Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
-            Err(e) => return Err(e),
-        };
-        if avail.is_empty() {
-            return Ok(if overflow {
-                Line::TooLong
-            } else if any {
-                Line::Line
-            } else {
-                Line::Eof
-            });
+/// Splits a byte stream into lines of at most `max` bytes, keeping no more
+/// than that: a longer line is consumed and discarded up to its newline,
+/// never buffered. Pure, so the readers of every transport share it.
+#[derive(Debug)]
+pub struct LineSplitter {
+    max: usize,
+    overflow: bool,
+    /// Whether any byte of the present line has been seen.
+    started: bool,
+}
+
+impl LineSplitter {
+    pub fn new(max: usize) -> Self {
+        Self {
+            max,
+            overflow: false,
+            started: false,
         }
-        any = true;
+    }
+
+    /// Whether part of a line has been read (its end not yet).
+    pub fn in_line(&self) -> bool {
+        self.started
+    }
+
+    /// Takes bytes from `avail` into `buf` (cleared by the caller before a
+    /// line): how many were consumed and, if a line ended, which kind.
+    pub fn feed(&mut self, avail: &[u8], buf: &mut Vec<u8>) -> (usize, Option<Line>) {
+        if avail.is_empty() {
+            return (0, None);
+        }
+        self.started = true;
         let (chunk, done, used) = match avail.iter().position(|&b| b == b'\n') {
             Some(i) => (&avail[..i], true, i + 1),
             None => (avail, false, avail.len()),
         };
-        if !overflow {
-            if buf.len() + chunk.len() > max {
-                overflow = true;
+        if !self.overflow {
+            if buf.len() + chunk.len() > self.max {
+                self.overflow = true;
                 buf.clear();
             } else {
                 buf.extend_from_slice(chunk);
             }
         }
-        r.consume(used);
-        if done {
-            return Ok(if overflow { Line::TooLong } else { Line::Line });
+        if !done {
+            return (used, None);
         }
+        (used, Some(self.end()))
+    }
+
+    /// The end of the stream: the line read so far, if any (a last line without a newline counts).
+    pub fn finish(&mut self) -> Option<Line> {
+        self.started.then(|| self.end())
+    }
+
+    fn end(&mut self) -> Line {
+        let kind = if self.overflow {
+            Line::TooLong
+        } else {
+            Line::Line
+        };
+        self.overflow = false;
+        self.started = false;
+        kind
     }
 }
 
@@ -353,16 +446,43 @@ mod tests {
                     prop_assert!(back["error"].is_string());
                 }
             }
-            // The bounded reader never panics and never keeps more than its limit.
-            let mut r = io::BufReader::with_capacity(7, &bytes[..]);
-            let mut buf = Vec::new();
-            for _ in 0..=bytes.len() {
-                match read_line_bounded(&mut r, &mut buf, 16).unwrap() {
-                    Line::Eof => break,
-                    _ => prop_assert!(buf.len() <= 16),
-                }
+            // The splitter never panics and never keeps more than its limit.
+            for (_, line) in split(&bytes, 7, 16) {
+                prop_assert!(line.len() <= 16);
             }
         }
+    }
+
+    /// Every line `s` splits into, fed `chunk` bytes at a time.
+    fn split(bytes: &[u8], chunk: usize, max: usize) -> Vec<(Line, Vec<u8>)> {
+        let mut sp = LineSplitter::new(max);
+        let mut buf = Vec::new();
+        let mut out = Vec::new();
+        let mut rest = bytes;
+        while !rest.is_empty() {
+            let avail = &rest[..rest.len().min(chunk)];
+            let (used, line) = sp.feed(avail, &mut buf);
+            rest = &rest[used..];
+            if let Some(l) = line {
+                out.push((l, std::mem::take(&mut buf)));
+            }
+        }
+        if let Some(l) = sp.finish() {
+            out.push((l, buf));
+        }
+        out
+    }
+
+    #[test]
+    fn a_key_given_twice_is_refused_at_any_depth() {
+        let e = parse_request(br#"{"v":1,"req":"status","req":"start"}"#).1.unwrap_err();
+        assert!(e.contains("\"req\" appears twice"), "{e}");
+        let e = parse_request(br#"{"v":1,"req":"status","id":{"a":1,"a":2}}"#).1.unwrap_err();
+        assert!(e.contains("\"a\" appears twice"), "{e}");
+        assert_eq!(
+            parse_request(br#"{"v":1,"req":"status","id":{"a":1,"b":[{"a":2}]}}"#).1,
+            Ok(Request::Status)
+        );
     }
 
     #[test]
@@ -370,17 +490,14 @@ mod tests {
         let mut input = vec![b'x'; 100];
         input.push(b'\n');
         input.extend_from_slice(b"ok\nlast");
-        let mut r = io::BufReader::with_capacity(8, &input[..]);
-        let mut buf = Vec::new();
+        let lines = split(&input, 8, 10);
         assert_eq!(
-            read_line_bounded(&mut r, &mut buf, 10).unwrap(),
-            Line::TooLong
+            lines,
+            vec![
+                (Line::TooLong, vec![]),
+                (Line::Line, b"ok".to_vec()),
+                (Line::Line, b"last".to_vec())
+            ]
         );
-        assert!(buf.is_empty());
-        assert_eq!(read_line_bounded(&mut r, &mut buf, 10).unwrap(), Line::Line);
-        assert_eq!(buf, b"ok");
-        assert_eq!(read_line_bounded(&mut r, &mut buf, 10).unwrap(), Line::Line);
-        assert_eq!(buf, b"last");
-        assert_eq!(read_line_bounded(&mut r, &mut buf, 10).unwrap(), Line::Eof);
     }
 }

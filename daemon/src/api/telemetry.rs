@@ -1,18 +1,22 @@
-//! `subscribe_telemetry`: the run's samples, from the logger's [`Tap`]
+//! `subscribe_telemetry`: the run's samples, from the logger's tap
 //! (never from the loop), decimated per subscriber to its rate with the min
 //! and max over each window (a spike is never hidden), one JSON line per
-//! window, plus one line per event. Each subscriber has a bounded queue of
+//! window, plus one line per event and one per change of the e-stop latch.
+//! The [`Hub`] is a task that owns the subscribers ([`Subscriber`]: the
+//! JSON lines are one kind). Each line subscriber has a bounded queue of
 //! lines ([`CLIENT_QUEUE_LINES`], shared with its replies); a subscriber
 //! whose queue is full has stopped reading: it is dropped (its connection
 //! shut down), so it never slows the other clients, the logger or the loop.
 
-use std::sync::atomic::Ordering;
-use std::sync::mpsc::{SyncSender, TrySendError};
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 use serde_json::{json, Value};
+use tokio::sync::mpsc::error::TrySendError;
+use tokio::sync::{mpsc, oneshot, watch};
 
+use super::estop::Latch;
 use super::protocol::VERSION;
 use crate::interlock::{Fault, Reaction};
 use crate::logger::{event_json, TapReader};
@@ -251,182 +255,299 @@ pub fn stage_plan(p: &ProcedureFile) -> Value {
     ])
 }
 
-struct Subscriber {
-    client: u64,
-    rate_hz: f64,
-    events: bool,
-    lines: SyncSender<Vec<u8>>,
-    /// Shuts the client's connection down (it has stopped reading).
-    kill: Box<dyn Fn() + Send>,
+/// What a subscriber does after a delivery.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    Continue,
+    /// Remove this subscriber (it stopped reading, or went away).
+    Drop,
+}
+
+/// One subscriber of the runs' stream: it receives, in the log's order,
+/// each run's samples and events (events after the samples of their tick),
+/// the end of each run (after its last sample, before its `finished`
+/// event), and every change of the server's e-stop latch (the present
+/// state first). The JSON lines of `subscribe_telemetry` are one kind
+/// ([`LineSubscriber`]); another server (a Foxglove live view) is another.
+/// Calls come from the hub's task: they must not block.
+pub trait Subscriber: Send + 'static {
+    fn run_started(&mut self, loop_rate_hz: f64) -> Flow;
+    /// `tap_dropped`: samples the tap has dropped in this run so far.
+    fn sample(&mut self, s: &Sample, tap_dropped: u64) -> Flow;
+    fn event(&mut self, e: &Event, period_ns: u64) -> Flow;
+    fn run_ended(&mut self, tap_dropped: u64) -> Flow;
+    fn latch(&mut self, latch: Latch) -> Flow;
+}
+
+/// A shared line of bytes (JSON and its newline).
+pub type LineBytes = std::sync::Arc<[u8]>;
+
+/// `v` as one line.
+pub fn line(v: &Value) -> LineBytes {
+    let mut l = serde_json::to_vec(v).unwrap_or_else(|_| b"{}".to_vec());
+    l.push(b'\n');
+    l.into()
+}
+
+/// `subscribe_telemetry`'s subscriber: windows of `rate_hz` folded by a
+/// [`Decimator`], event lines (with `events`), latch lines, into the
+/// client's bounded queue, shared with its replies. A full queue means
+/// the client stopped reading: it is cut off (`kill`) and dropped.
+pub struct LineSubscriber {
+    pub client: u64,
+    pub rate_hz: f64,
+    pub events: bool,
+    pub lines: mpsc::Sender<LineBytes>,
+    /// Shuts the client's connection down.
+    pub kill: Box<dyn Fn() + Send>,
     window: Option<Decimator>,
 }
 
-/// The server's subscribers; fed by one thread per run ([`Hub::feed`]).
-#[derive(Default)]
-pub struct Hub {
-    subs: Mutex<Vec<Subscriber>>,
-}
-
-fn line(v: &Value) -> Vec<u8> {
-    let mut l = serde_json::to_vec(v).unwrap_or_else(|_| b"{}".to_vec());
-    l.push(b'\n');
-    l
-}
-
-impl Hub {
-    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<Subscriber>> {
-        self.subs.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    /// Subscribes `client` (replacing its earlier subscription).
-    pub fn subscribe(
-        &self,
+impl LineSubscriber {
+    pub fn new(
         client: u64,
         rate_hz: f64,
         events: bool,
-        lines: SyncSender<Vec<u8>>,
+        lines: mpsc::Sender<LineBytes>,
         kill: Box<dyn Fn() + Send>,
-    ) {
-        let mut subs = self.lock();
-        subs.retain(|s| s.client != client);
-        subs.push(Subscriber {
+    ) -> Self {
+        Self {
             client,
             rate_hz,
             events,
             lines,
             kill,
             window: None,
-        });
-    }
-
-    /// Whether `client` was subscribed.
-    pub fn unsubscribe(&self, client: u64) -> bool {
-        let mut subs = self.lock();
-        let n = subs.len();
-        subs.retain(|s| s.client != client);
-        subs.len() != n
-    }
-
-    pub fn subscribers(&self) -> usize {
-        self.lock().len()
-    }
-
-    /// Queues a line per subscriber; drops the ones whose queue is full.
-    fn send_all(
-        subs: &mut Vec<Subscriber>,
-        mut make: impl FnMut(&mut Subscriber) -> Option<Value>,
-    ) {
-        subs.retain_mut(|sub| {
-            let Some(v) = make(sub) else {
-                return true;
-            };
-            match sub.lines.try_send(line(&v)) {
-                Ok(()) => true,
-                Err(TrySendError::Full(_)) => {
-                    tracing::warn!(
-                        client = sub.client,
-                        "telemetry subscriber stopped reading ({CLIENT_QUEUE_LINES} lines queued): dropped"
-                    );
-                    (sub.kill)();
-                    false
-                }
-                Err(TrySendError::Disconnected(_)) => false,
-            }
-        });
-    }
-
-    fn samples(&self, batch: &[Sample], loop_rate_hz: f64, dropped: u64) {
-        let mut subs = self.lock();
-        for s in batch {
-            Self::send_all(&mut subs, |sub| {
-                let rate = sub.rate_hz;
-                sub.window
-                    .get_or_insert_with(|| Decimator::new(loop_rate_hz, rate))
-                    .push(s, dropped)
-            });
         }
     }
 
-    fn events(&self, batch: &[Event], period_ns: u64) {
-        let mut subs = self.lock();
-        for e in batch {
-            let mut v = event_json(e, period_ns);
-            v["v"] = json!(VERSION);
-            v["stream"] = json!("event");
-            Self::send_all(&mut subs, |sub| sub.events.then(|| v.clone()));
-        }
-    }
-
-    /// Every subscriber's partial window, at the run's end.
-    fn flush(&self, dropped: u64) {
-        Self::send_all(&mut self.lock(), |sub| {
-            sub.window.as_mut().and_then(|w| w.flush(dropped))
-        });
-    }
-
-    /// Drains a run's tap until the logger abandons it: the run's stream.
-    /// Subscribers' windows start afresh with each run.
-    pub fn feed(&self, mut tap: TapReader, loop_rate_hz: f64) {
-        for sub in self.lock().iter_mut() {
-            sub.window = None;
-        }
-        let period_ns = (1e9 / loop_rate_hz).round() as u64;
-        let mut batch: Vec<Sample> = Vec::with_capacity(256);
-        let mut evs: Vec<Event> = Vec::with_capacity(16);
-        let mut last_tick = 0u64;
-        loop {
-            let abandoned = tap.samples.is_abandoned();
-            batch.clear();
-            while batch.len() < 256 {
-                match tap.samples.pop() {
-                    Ok(s) => batch.push(s),
-                    Err(_) => break,
-                }
-            }
-            if let Some(s) = batch.last() {
-                last_tick = s.tick;
-            }
-            // Events after the samples of their tick, as in the log.
-            let mut start = 0;
-            evs.clear();
-            while let Ok(e) = tap.events.peek() {
-                if e.tick > last_tick && !(abandoned && batch.is_empty()) {
-                    break;
-                }
-                evs.push(*e);
-                let _ = tap.events.pop();
-            }
-            if !evs.is_empty() {
-                // Samples up to the first event's tick, the events, the rest.
-                let cut = batch
-                    .iter()
-                    .position(|s| s.tick > evs[0].tick)
-                    .unwrap_or(batch.len());
-                self.samples(
-                    &batch[..cut],
-                    loop_rate_hz,
-                    tap.dropped.load(Ordering::Relaxed),
+    fn send(&mut self, v: Option<Value>) -> Flow {
+        let Some(v) = v else {
+            return Flow::Continue;
+        };
+        match self.lines.try_send(line(&v)) {
+            Ok(()) => Flow::Continue,
+            Err(TrySendError::Full(_)) => {
+                tracing::warn!(
+                    client = self.client,
+                    "telemetry subscriber stopped reading ({CLIENT_QUEUE_LINES} lines queued): dropped"
                 );
-                if evs
-                    .iter()
-                    .any(|e| matches!(e.kind, EventKind::Finished { .. }))
-                {
-                    // The run's last window goes out before its end.
-                    self.flush(tap.dropped.load(Ordering::Relaxed));
-                }
-                self.events(&evs, period_ns);
-                start = cut;
+                (self.kill)();
+                Flow::Drop
             }
-            self.samples(
-                &batch[start..],
-                loop_rate_hz,
-                tap.dropped.load(Ordering::Relaxed),
-            );
-            if batch.is_empty() {
-                if abandoned && tap.samples.is_empty() && tap.events.is_empty() {
+            Err(TrySendError::Closed(_)) => Flow::Drop,
+        }
+    }
+}
+
+impl Subscriber for LineSubscriber {
+    fn run_started(&mut self, loop_rate_hz: f64) -> Flow {
+        self.window = Some(Decimator::new(loop_rate_hz, self.rate_hz));
+        Flow::Continue
+    }
+
+    fn sample(&mut self, s: &Sample, tap_dropped: u64) -> Flow {
+        let line = self.window.as_mut().and_then(|w| w.push(s, tap_dropped));
+        self.send(line)
+    }
+
+    fn event(&mut self, e: &Event, period_ns: u64) -> Flow {
+        if !self.events {
+            return Flow::Continue;
+        }
+        let mut v = event_json(e, period_ns);
+        v["v"] = json!(VERSION);
+        v["stream"] = json!("event");
+        self.send(Some(v))
+    }
+
+    fn run_ended(&mut self, tap_dropped: u64) -> Flow {
+        let line = self.window.take().and_then(|mut w| w.flush(tap_dropped));
+        self.send(line)
+    }
+
+    fn latch(&mut self, latch: Latch) -> Flow {
+        self.send(Some(latch_json(latch)))
+    }
+}
+
+/// The `latch` stream line: the server's e-stop latch, sent at
+/// subscription and whenever it changes, run or no run.
+pub fn latch_json(latch: Latch) -> Value {
+    json!({
+        "v": VERSION,
+        "stream": "latch",
+        "estop_latched": latch.latched(),
+        "latched_by": latch.latched_by.map(|b| b.name()),
+    })
+}
+
+enum HubMsg {
+    Subscribe(u64, Box<dyn Subscriber>),
+    Unsubscribe(u64, oneshot::Sender<bool>),
+    Run(TapReader, f64, Arc<AtomicU8>),
+}
+
+/// The telemetry fan-out: one task owns the subscribers, drains each
+/// run's tap (the logger's copy of the loop's rings, never the loop's)
+/// every [`DRAIN_EVERY`] while a run streams, and passes the latch's
+/// changes on. Cloned handles talk to it over a bounded channel.
+#[derive(Clone)]
+pub struct Hub {
+    tx: mpsc::Sender<HubMsg>,
+}
+
+/// How often the hub drains a run's tap (the tap is an SPSC ring without
+/// a wake-up): a latched fault reaches the subscribers this long after
+/// the logger has it, at most one window late.
+pub const DRAIN_EVERY: Duration = Duration::from_millis(2);
+
+impl Hub {
+    /// Starts the hub's task on the present runtime.
+    pub fn spawn(latch: watch::Receiver<Latch>) -> Self {
+        let (tx, rx) = mpsc::channel(64);
+        tokio::spawn(run_hub(rx, latch));
+        Self { tx }
+    }
+
+    /// Subscribes `key` (replacing its earlier subscription).
+    pub async fn subscribe(&self, key: u64, sub: Box<dyn Subscriber>) {
+        let _ = self.tx.send(HubMsg::Subscribe(key, sub)).await;
+    }
+
+    /// Whether `key` was subscribed.
+    pub async fn unsubscribe(&self, key: u64) -> bool {
+        let (tx, rx) = oneshot::channel();
+        if self.tx.send(HubMsg::Unsubscribe(key, tx)).await.is_err() {
+            return false;
+        }
+        rx.await.unwrap_or(false)
+    }
+
+    /// Streams a run's tap to every subscriber until the logger abandons
+    /// it, keeping `stage` at the last sample's stage (`StageKind as u8`).
+    pub async fn feed(&self, tap: TapReader, loop_rate_hz: f64, stage: Arc<AtomicU8>) {
+        let _ = self.tx.send(HubMsg::Run(tap, loop_rate_hz, stage)).await;
+    }
+}
+
+/// A run being streamed: its tap and where the merge stands.
+struct RunStream {
+    tap: TapReader,
+    stage: Arc<AtomicU8>,
+    period_ns: u64,
+    /// Whether the subscribers have had the run's end.
+    ended: bool,
+}
+
+struct HubState {
+    subs: Vec<(u64, Box<dyn Subscriber>)>,
+}
+
+impl HubState {
+    fn each(&mut self, mut f: impl FnMut(&mut dyn Subscriber) -> Flow) {
+        self.subs.retain_mut(|(_, s)| f(s.as_mut()) == Flow::Continue);
+    }
+
+    /// Drains what the tap holds: samples in order, each tick's events
+    /// after its sample, the run's end before its `finished` (or, if the
+    /// loop died without one, when the tap is abandoned). Returns whether
+    /// the run's stream is over.
+    fn drain(&mut self, run: &mut RunStream) -> bool {
+        let abandoned = run.tap.samples.is_abandoned();
+        let dropped = run.tap.dropped.load(Ordering::Relaxed);
+        let mut n = 0;
+        while let Ok(s) = run.tap.samples.pop() {
+            // Events of earlier ticks are in their ring before this sample
+            // was in its (the logger pushes them in that order).
+            self.events_before(run, Some(s.tick), dropped);
+            run.stage.store(s.stage as u8, Ordering::Relaxed);
+            self.each(|sub| sub.sample(&s, dropped));
+            n += 1;
+            if n == 4096 {
+                return false;
+            }
+        }
+        if !(abandoned && run.tap.samples.is_empty()) {
+            return false;
+        }
+        self.events_before(run, None, dropped);
+        if !run.ended {
+            self.each(|sub| sub.run_ended(dropped));
+            run.ended = true;
+        }
+        true
+    }
+
+    /// Delivers the events of ticks before `tick` (all of them: `None`).
+    fn events_before(&mut self, run: &mut RunStream, tick: Option<u64>, dropped: u64) {
+        while let Ok(e) = run.tap.events.peek() {
+            if tick.is_some_and(|t| e.tick >= t) {
+                return;
+            }
+            let Ok(e) = run.tap.events.pop() else {
+                return;
+            };
+            if matches!(e.kind, EventKind::Finished { .. }) && !run.ended {
+                // The run's last window goes out before its end.
+                self.each(|sub| sub.run_ended(dropped));
+                run.ended = true;
+            }
+            self.each(|sub| sub.event(&e, run.period_ns));
+        }
+    }
+}
+
+async fn run_hub(mut rx: mpsc::Receiver<HubMsg>, mut latch: watch::Receiver<Latch>) {
+    let mut st = HubState { subs: Vec::new() };
+    let mut run: Option<RunStream> = None;
+    let mut tick = tokio::time::interval(DRAIN_EVERY);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tokio::select! {
+            msg = rx.recv() => match msg {
+                None => return,
+                Some(HubMsg::Subscribe(key, mut sub)) => {
+                    st.subs.retain(|(k, _)| *k != key);
+                    let mut ok = sub.latch(*latch.borrow()) == Flow::Continue;
+                    if let (true, Some(r)) = (ok, &run) {
+                        ok = sub.run_started(1e9 / r.period_ns as f64) == Flow::Continue;
+                    }
+                    if ok {
+                        st.subs.push((key, sub));
+                    }
+                }
+                Some(HubMsg::Unsubscribe(key, reply)) => {
+                    let n = st.subs.len();
+                    st.subs.retain(|(k, _)| *k != key);
+                    let _ = reply.send(st.subs.len() != n);
+                }
+                Some(HubMsg::Run(tap, loop_rate_hz, stage)) => {
+                    if let Some(mut old) = run.take() {
+                        while !st.drain(&mut old) {}
+                    }
+                    st.each(|sub| sub.run_started(loop_rate_hz));
+                    run = Some(RunStream {
+                        tap,
+                        stage,
+                        period_ns: (1e9 / loop_rate_hz).round() as u64,
+                        ended: false,
+                    });
+                }
+            },
+            changed = latch.changed() => {
+                if changed.is_err() {
                     return;
                 }
-                std::thread::sleep(Duration::from_millis(2));
+                let now = *latch.borrow_and_update();
+                st.each(|sub| sub.latch(now));
+            }
+            _ = tick.tick(), if run.is_some() => {
+                if let Some(r) = &mut run {
+                    if st.drain(r) {
+                        run = None;
+                    }
+                }
             }
         }
     }
