@@ -551,8 +551,16 @@ mod tests {
         let w = c.weakened_safety();
         assert_eq!(w.len(), 3, "{w:?}");
         assert!(w.iter().any(|l| l == "interlocks.estop.reaction = warn, weaker than the built-in safe_off"), "{w:?}");
-        assert!(w.iter().any(|l| l.starts_with("interlocks.lateral_limit.limit = 0.008")), "{w:?}");
-        assert!(w.iter().any(|l| l.starts_with("interlocks.gap_flux_disagree.debounce_s")), "{w:?}");
+        assert!(
+            w.iter()
+                .any(|l| l.starts_with("interlocks.lateral_limit.limit = 0.008")),
+            "{w:?}"
+        );
+        assert!(
+            w.iter()
+                .any(|l| l.starts_with("interlocks.gap_flux_disagree.debounce_s")),
+            "{w:?}"
+        );
     }
 
     #[test]

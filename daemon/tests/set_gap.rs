@@ -145,7 +145,9 @@ fn hold_at(procedure_file: &str, magnet: u8, gap_m: f64) -> Held {
         let mut g = s2.lock().unwrap();
         if s.stage == StageKind::Hold {
             if !sent {
-                commands.push(Command::SetGap { magnet, gap_m }).expect("room");
+                commands
+                    .push(Command::SetGap { magnet, gap_m })
+                    .expect("room");
                 sent = true;
             }
             g.0 = s.gap_m[i];
@@ -218,7 +220,11 @@ fn the_ends_of_the_set_gap_reach_are_held_and_landed_with_current_to_spare() {
                 h.peak_current_a
             );
             if magnet == 0 {
-                assert!((h.reached_m - gap_m).abs() < 2e-4, "{procedure}: {}", h.reached_m);
+                assert!(
+                    (h.reached_m - gap_m).abs() < 2e-4,
+                    "{procedure}: {}",
+                    h.reached_m
+                );
             }
         }
         assert!(reach.check(&[0.0205; 6]).unwrap_err().contains("skids"));
@@ -226,13 +232,20 @@ fn the_ends_of_the_set_gap_reach_are_held_and_landed_with_current_to_spare() {
         bent[0] += 0.0005;
         assert!(reach.check(&bent).unwrap_err().contains("stiffness"));
         let all = hold_at(&file, 0, 0.0205);
-        let bend_m = if procedure.contains("decentralized") { 0.0005 } else { 0.001 };
+        let bend_m = if procedure.contains("decentralized") {
+            0.0005
+        } else {
+            0.001
+        };
         let corner = hold_at(&file, 1, nominal + bend_m);
         println!(
             "{procedure}: refused now: every magnet to 20.5 mm: succeeded {}, peak {:.2} A; magnet 1 {bend_m} m off: succeeded {}, peak {:.2} A",
             all.succeeded, all.peak_current_a, corner.succeeded, corner.peak_current_a
         );
-        assert!(!all.succeeded, "the bogie sits on its skids inside the tolerance");
+        assert!(
+            !all.succeeded,
+            "the bogie sits on its skids inside the tolerance"
+        );
         assert!(
             !corner.succeeded || corner.peak_current_a > trip_a - 5.0,
             "{procedure}: the bend was held with {:.2} A",

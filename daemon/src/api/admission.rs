@@ -262,6 +262,9 @@ mod tests {
             a.failed();
         }
         let wait = a.check().unwrap_err();
-        assert!(wait > Duration::from_secs(50) && wait <= Duration::from_secs(60), "{wait:?}");
+        assert!(
+            wait > Duration::from_secs(50) && wait <= Duration::from_secs(60),
+            "{wait:?}"
+        );
     }
 }

@@ -244,6 +244,14 @@ async fn handshake<R, W>(
             tokio::select! {
                 got = reader.next(Some(deadline), remaining()) => got,
                 _ = &mut evicted => {
+                    // A last look: an e-stop already sent is obeyed.
+                    if let (Credentials::Unix { .. }, Read::Line) = (cred, reader.next(Some(Instant::now()), Duration::ZERO).await) {
+                        if let (id, Ok(Request::EStop)) = parse_request(&reader.buf) {
+                            let stopped = ctx.estop.trip();
+                            tracing::warn!(?cred, "software e-stop (from a connection closed to make room)");
+                            let _ = write_now(&mut w, &limits, &ok_reply(id, json!({"estop": true, "run_stopped": stopped}))).await;
+                        }
+                    }
                     tracing::info!(?cred, "pending connection closed to make room for a newer one");
                     let _ = write_now(&mut w, &limits, &error_reply(None,
                         "closed: too many connections are waiting for their first request")).await;
@@ -259,7 +267,13 @@ async fn handshake<R, W>(
             let _ = write_now(&mut w, &limits, &error_reply(None, why)).await;
             return;
         }
-        if !write_now(&mut w, &limits, &ok_reply(None, json!({"authenticated": true}))).await {
+        if !write_now(
+            &mut w,
+            &limits,
+            &ok_reply(None, json!({"authenticated": true})),
+        )
+        .await
+        {
             return;
         }
     }
@@ -452,7 +466,10 @@ async fn client<R, W>(
             }
             Ok(Request::UnsubscribeTelemetry) => {
                 subscribed = false;
-                ok_reply(id, json!({"unsubscribed": ctx.hub.unsubscribe(peer.id).await}))
+                ok_reply(
+                    id,
+                    json!({"unsubscribed": ctx.hub.unsubscribe(peer.id).await}),
+                )
             }
             Ok(req) => {
                 let (rtx, rrx) = oneshot::channel();

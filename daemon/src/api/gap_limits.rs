@@ -260,7 +260,10 @@ impl Reach {
                 Err("the frame's stiffness: its flexible modes are unknown, so only every magnet together may move".into())
             };
         };
-        let dg = DVector::from_iterator(idx.len(), idx.iter().map(|&i| setpoints_m[i] - self.nominal_m));
+        let dg = DVector::from_iterator(
+            idx.len(),
+            idx.iter().map(|&i| setpoints_m[i] - self.nominal_m),
+        );
         let df = bend * dg;
         Ok(idx
             .iter()
@@ -332,8 +335,14 @@ mod tests {
                 "{name}: set_gap {} .. {} m\n  low end: {}\n  high end: {}",
                 u.lo_m, u.hi_m, u.lo_why, u.hi_why
             );
-            assert!(u.hi_m + e <= p.params.gap.resting_m + 1e-12, "{name}: {u:?}");
-            assert!(u.lo_m - e >= p.params.gap.min_safe_m - 1e-12, "{name}: {u:?}");
+            assert!(
+                u.hi_m + e <= p.params.gap.resting_m + 1e-12,
+                "{name}: {u:?}"
+            );
+            assert!(
+                u.lo_m - e >= p.params.gap.min_safe_m - 1e-12,
+                "{name}: {u:?}"
+            );
             assert!(u.hi_why.contains("skids"), "{u:?}");
             // The ends are whole micrometres, inclusive, typed as printed.
             for end in [u.lo_m, u.hi_m] {
@@ -354,7 +363,11 @@ mod tests {
         let pitched: [f64; MAGNETS] = std::array::from_fn(|i| r.nominal_m - 0.0005 * x[i] / 1.2);
         let f = r.forces(&pitched, &idx).unwrap();
         for (i, f) in f.iter().enumerate() {
-            assert!((f - r.share_n[i]).abs() < 1e-6 * r.share_n[i], "magnet {}: {f}", i + 1);
+            assert!(
+                (f - r.share_n[i]).abs() < 1e-6 * r.share_n[i],
+                "magnet {}: {f}",
+                i + 1
+            );
         }
         assert!(r.check(&pitched).is_ok());
         let mut corner = [r.nominal_m; MAGNETS];
@@ -365,7 +378,10 @@ mod tests {
             .zip(&r.share_n)
             .map(|(f, s)| (f - s).abs() / s)
             .fold(0.0, f64::max);
-        println!("one corner 0.1 mm off: the largest force change is {:.0} % of a share", worst * 100.0);
+        println!(
+            "one corner 0.1 mm off: the largest force change is {:.0} % of a share",
+            worst * 100.0
+        );
         assert!(worst > 0.3, "{f:?}");
         corner[0] += 0.0004;
         let e = r.check(&corner).unwrap_err();

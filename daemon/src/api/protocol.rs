@@ -475,9 +475,13 @@ mod tests {
 
     #[test]
     fn a_key_given_twice_is_refused_at_any_depth() {
-        let e = parse_request(br#"{"v":1,"req":"status","req":"start"}"#).1.unwrap_err();
+        let e = parse_request(br#"{"v":1,"req":"status","req":"start"}"#)
+            .1
+            .unwrap_err();
         assert!(e.contains("\"req\" appears twice"), "{e}");
-        let e = parse_request(br#"{"v":1,"req":"status","id":{"a":1,"a":2}}"#).1.unwrap_err();
+        let e = parse_request(br#"{"v":1,"req":"status","id":{"a":1,"a":2}}"#)
+            .1
+            .unwrap_err();
         assert!(e.contains("\"a\" appears twice"), "{e}");
         assert_eq!(
             parse_request(br#"{"v":1,"req":"status","id":{"a":1,"b":[{"a":2}]}}"#).1,

@@ -71,7 +71,9 @@ impl Peer {
             Credentials::Unix { uid, .. } => {
                 json!({"id": self.id, "uid": uid, "user": self.user.as_deref()})
             }
-            Credentials::Tcp { .. } => json!({"id": self.id, "uid": null, "user": null, "tcp": true}),
+            Credentials::Tcp { .. } => {
+                json!({"id": self.id, "uid": null, "user": null, "tcp": true})
+            }
         }
     }
 
@@ -215,9 +217,10 @@ impl Session {
                         // Read off the session's task; the reply comes when done.
                         let config = self.opts.config.clone();
                         tokio::spawn(async move {
-                            let r = tokio::task::spawn_blocking(move || procedures(config.as_deref()))
-                                .await
-                                .unwrap_or_else(|e| Err(format!("procedures: {e}")));
+                            let r =
+                                tokio::task::spawn_blocking(move || procedures(config.as_deref()))
+                                    .await
+                                    .unwrap_or_else(|e| Err(format!("procedures: {e}")));
                             let _ = reply.send(match r {
                                 Ok(v) => ok_reply(id, v),
                                 Err(e) => error_reply(id, e),
@@ -591,7 +594,9 @@ impl Session {
         let control = Arc::new(RunControl::default());
         let loop_rate_hz = prepared.config.rt_loop.rate_hz;
         let stages = stage_plan(&prepared.procedure.file.value);
-        let nominal_m = reach.as_ref().map_or(prepared.params.gap.nominal_m, |r| r.nominal_m);
+        let nominal_m = reach
+            .as_ref()
+            .map_or(prepared.params.gap.nominal_m, |r| r.nominal_m);
         let mut stage = Arc::new(AtomicU8::new(StageKind::Preflight as u8));
         if let Some(slot) = &mut self.run {
             slot.control = Some(Arc::clone(&control));

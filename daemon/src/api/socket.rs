@@ -187,7 +187,10 @@ pub fn bind(path: &Path, gid: Option<u32>) -> io::Result<std::os::unix::net::Uni
         }
         std::fs::set_permissions(&made, std::fs::Permissions::from_mode(0o660))?;
         std::fs::hard_link(&made, path).map_err(|e| {
-            io::Error::new(e.kind(), format!("cannot put the socket at {}: {e}", path.display()))
+            io::Error::new(
+                e.kind(),
+                format!("cannot put the socket at {}: {e}", path.display()),
+            )
         })?;
         Ok(listener)
     })();
@@ -248,7 +251,10 @@ mod tests {
         let file = dir.path().join("notes.txt");
         std::fs::write(&file, "keep me").unwrap();
         let e = clear_stale(&file).unwrap_err();
-        assert!(e.to_string().contains("a regular file, not a socket"), "{e}");
+        assert!(
+            e.to_string().contains("a regular file, not a socket"),
+            "{e}"
+        );
         assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
         let e = clear_stale(dir.path()).unwrap_err();
         assert!(e.to_string().contains("a directory"), "{e}");
@@ -256,12 +262,18 @@ mod tests {
         drop(std::os::unix::net::UnixListener::bind(&stale).unwrap());
         let link = dir.path().join("link.sock");
         std::os::unix::fs::symlink(&stale, &link).unwrap();
-        assert!(clear_stale(&link).unwrap_err().to_string().contains("symbolic link"));
+        assert!(clear_stale(&link)
+            .unwrap_err()
+            .to_string()
+            .contains("symbolic link"));
         clear_stale(&stale).unwrap();
         assert!(!stale.exists());
         let live = dir.path().join("live.sock");
         let _l = std::os::unix::net::UnixListener::bind(&live).unwrap();
-        assert!(clear_stale(&live).unwrap_err().to_string().contains("answers"));
+        assert!(clear_stale(&live)
+            .unwrap_err()
+            .to_string()
+            .contains("answers"));
         assert!(live.exists());
     }
 }

@@ -446,7 +446,8 @@ struct HubState {
 
 impl HubState {
     fn each(&mut self, mut f: impl FnMut(&mut dyn Subscriber) -> Flow) {
-        self.subs.retain_mut(|(_, s)| f(s.as_mut()) == Flow::Continue);
+        self.subs
+            .retain_mut(|(_, s)| f(s.as_mut()) == Flow::Continue);
     }
 
     /// Drains what the tap holds: samples in order, each tick's events
