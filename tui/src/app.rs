@@ -180,11 +180,26 @@ pub struct Session {
     /// Who holds control, as `status` names them.
     pub controller: Option<String>,
     pub clients: usize,
-    pub estop_latched: bool,
+    /// The server's e-stop latch; `None` until the server has said (a
+    /// console that is not connected does not know).
+    pub estop_latched: Option<bool>,
     /// What set the latch (`status.latched_by`): the server's start
     /// (`boot`: it starts faulted) or an e-stop.
     pub latched_at_boot: bool,
     pub procedures: Vec<(String, String)>,
+}
+
+/// The software e-stop the console is sending over a connection of its
+/// own (the server obeys an e-stop before admission, whatever the
+/// console's own connection is doing): pressed, then retried until the
+/// server confirms it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EStopSend {
+    /// Pressed and not yet confirmed.
+    pub pending: bool,
+    /// Why the last attempt failed (the API cannot be reached).
+    pub failure: Option<String>,
+    pub attempts: u32,
 }
 
 /// What the operator asks of the server.
@@ -286,6 +301,7 @@ pub struct App {
     /// The last finished run's outcome, one line.
     pub last_run: Option<String>,
     pub ui: Ui,
+    pub estop: EStopSend,
     last_tick: Option<u64>,
     /// The last event's text and how often it came in a row (a flood of
     /// overrun warnings takes one line).
@@ -348,6 +364,7 @@ impl App {
             events: VecDeque::with_capacity(EVENT_LINES),
             last_run: None,
             ui: Ui::default(),
+            estop: EStopSend::default(),
             last_tick: None,
             repeat: None,
         }
@@ -409,13 +426,63 @@ impl App {
         }
     }
 
-    /// A stream line: a telemetry window or an event.
+    /// A stream line: a telemetry window, an event, or the server's latch.
     pub fn apply_line(&mut self, v: &Value) {
         match v["stream"].as_str() {
             Some("telemetry") => self.apply_telemetry(v),
             Some("event") => self.apply_event(v),
+            Some("latch") => self.apply_latch(v),
             _ => {}
         }
+    }
+
+    /// The latch as the server reports it (`latch` lines, `status`).
+    fn apply_latch(&mut self, v: &Value) {
+        self.session.estop_latched = v["estop_latched"].as_bool();
+        self.session.latched_at_boot = v["latched_by"] == "boot";
+    }
+
+    /// The connection to the server came up (`true`) or went away: away,
+    /// everything the server said about this session is unknown again.
+    pub fn set_connected(&mut self, up: bool) {
+        if let Source::Live { connected, .. } = &mut self.source {
+            *connected = up;
+        }
+        if !up {
+            let procedures = std::mem::take(&mut self.session.procedures);
+            self.session = Session {
+                procedures,
+                ..Session::default()
+            };
+        }
+    }
+
+    /// Space: an e-stop to send, and to send again until confirmed.
+    pub fn estop_pressed(&mut self) {
+        self.estop.pending = true;
+    }
+
+    /// An e-stop attempt's outcome: the server's reply, or why it could
+    /// not be reached (then the operator must press the hardware button).
+    pub fn estop_result(&mut self, result: Result<Value, String>) {
+        self.estop.attempts += 1;
+        match result {
+            Ok(v) if v["ok"] == Value::Bool(true) => {
+                self.estop = EStopSend::default();
+                self.apply_reply("estop", &v);
+            }
+            Ok(v) => self.estop_unconfirmed(v["error"].as_str().unwrap_or("refused").to_string()),
+            Err(e) => self.estop_unconfirmed(e),
+        }
+    }
+
+    fn estop_unconfirmed(&mut self, why: String) {
+        if self.estop.failure.is_none() {
+            self.log(format!(
+                "! E-STOP NOT CONFIRMED ({why}): PRESS THE HARDWARE E-STOP; retrying"
+            ));
+        }
+        self.estop.failure = Some(why);
     }
 
     fn apply_telemetry(&mut self, v: &Value) {
@@ -621,7 +688,7 @@ impl App {
                 ));
             }
             "estop" => {
-                self.session.estop_latched = true;
+                self.session.estop_latched = Some(true);
                 self.session.latched_at_boot = false;
                 let stopped = v["run_stopped"].as_bool().unwrap_or(false);
                 self.log(format!(
@@ -634,7 +701,7 @@ impl App {
                 ));
             }
             "acknowledge" => {
-                self.session.estop_latched = false;
+                self.session.estop_latched = Some(false);
                 self.session.latched_at_boot = false;
                 self.log("> acknowledged".into());
             }
@@ -650,14 +717,14 @@ impl App {
         s.controller = match &v["controller"] {
             Value::Null => None,
             c if c["id"].as_u64() == s.you => Some("you".into()),
-            c => Some(match c["tcp"].as_str() {
-                Some(a) => format!("client {} (tcp {a})", c["id"]),
-                None => format!("client {} (uid {}, pid {})", c["id"], c["uid"], c["pid"]),
+            c if c["tcp"] == Value::Bool(true) => Some(format!("client {} (TCP)", c["id"])),
+            c => Some(match c["user"].as_str() {
+                Some(u) => format!("client {} ({u}, uid {})", c["id"], c["uid"]),
+                None => format!("client {} (uid {})", c["id"], c["uid"]),
             }),
         };
-        s.clients = v["clients"].as_array().map_or(0, Vec::len);
-        s.estop_latched = v["estop_latched"].as_bool().unwrap_or(false);
-        s.latched_at_boot = v["latched_by"] == "boot";
+        s.clients = v["clients"].as_u64().unwrap_or(0) as usize;
+        self.apply_latch(v);
         match &v["run"] {
             Value::Null => {}
             run => {

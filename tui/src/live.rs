@@ -1,14 +1,16 @@
 //! The connection to `maglevd serve`: a reader thread turns the server's
 //! lines into [`Incoming`] messages on a channel; requests are written from
 //! the UI thread, each with an `id` so its reply is told from the stream.
+//! The e-stop goes on a connection of its own ([`send_estop`]).
 
 use std::collections::HashMap;
 use std::io::{self, BufRead, BufReader, Write};
-use std::net::TcpStream;
+use std::net::{TcpStream, ToSocketAddrs};
 use std::os::unix::net::UnixStream;
 use std::path::PathBuf;
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use maglevd::api::VERSION;
 use serde_json::{json, Value};
@@ -83,23 +85,93 @@ fn read_lines(reader: impl BufRead, pending: Pending, tx: Sender<Incoming>) {
     let _ = tx.send(Incoming::Closed("the server closed the connection".into()));
 }
 
+/// How long one e-stop attempt may take: connect, (auth,) send, reply.
+pub const ESTOP_ATTEMPT: Duration = Duration::from_millis(1000);
+
+/// Opens `address` (TCP within `timeout`); the reader and writer halves.
+fn connect(
+    address: &Address,
+    timeout: Duration,
+) -> io::Result<(Box<dyn BufRead + Send>, Box<dyn Write + Send>)> {
+    Ok(match address {
+        Address::Unix(p) => {
+            let s = UnixStream::connect(p).map_err(|e| {
+                io::Error::new(e.kind(), format!("cannot connect to {}: {e}", p.display()))
+            })?;
+            s.set_write_timeout(Some(timeout))?;
+            (Box::new(BufReader::new(s.try_clone()?)), Box::new(s))
+        }
+        Address::Tcp { addr, .. } => {
+            let a = addr
+                .to_socket_addrs()
+                .ok()
+                .and_then(|mut a| a.next())
+                .ok_or_else(|| {
+                    io::Error::new(
+                        io::ErrorKind::InvalidInput,
+                        format!("{addr}: not an address"),
+                    )
+                })?;
+            let s = TcpStream::connect_timeout(&a, timeout)
+                .map_err(|e| io::Error::new(e.kind(), format!("cannot connect to {addr}: {e}")))?;
+            s.set_write_timeout(Some(timeout))?;
+            s.set_nodelay(true)?;
+            (Box::new(BufReader::new(s.try_clone()?)), Box::new(s))
+        }
+    })
+}
+
+/// One software e-stop on a connection of its own, as its first request
+/// (after `auth` on TCP): the server obeys it before admission, however
+/// many clients it has. The reply, or why there was none.
+pub fn send_estop(address: &Address) -> Result<Value, String> {
+    let deadline = std::time::Instant::now() + ESTOP_ATTEMPT;
+    let fail = |e: io::Error| e.to_string();
+    let (mut reader, mut out) = connect(address, ESTOP_ATTEMPT).map_err(fail)?;
+    let mut lines = String::new();
+    if let Address::Tcp { token, .. } = address {
+        lines.push_str(&json!({"v": VERSION, "req": "auth", "token": token}).to_string());
+        lines.push('\n');
+    }
+    lines.push_str(&json!({"v": VERSION, "req": "estop", "id": "estop"}).to_string());
+    lines.push('\n');
+    out.write_all(lines.as_bytes()).map_err(fail)?;
+    out.flush().map_err(fail)?;
+    drop(out);
+    // The reader's timeout: whatever is left of the attempt.
+    let (tx, rx) = channel();
+    std::thread::Builder::new()
+        .name("maglev-tui-estop".into())
+        .spawn(move || {
+            let mut line = String::new();
+            loop {
+                line.clear();
+                match reader.read_line(&mut line) {
+                    Ok(0) | Err(_) => {
+                        let _ = tx.send(Err("the server closed the connection".to_string()));
+                        return;
+                    }
+                    Ok(_) => {}
+                }
+                let Ok(v) = serde_json::from_str::<Value>(&line) else {
+                    continue;
+                };
+                if v["id"] == "estop" || v["ok"] == Value::Bool(false) {
+                    let _ = tx.send(Ok(v));
+                    return;
+                }
+            }
+        })
+        .map_err(fail)?;
+    let left = deadline.saturating_duration_since(std::time::Instant::now());
+    rx.recv_timeout(left)
+        .map_err(|_| format!("no reply within {} s", ESTOP_ATTEMPT.as_secs_f64()))?
+}
+
 impl Connection {
     /// Connects (and authenticates over TCP) and starts the reader thread.
     pub fn open(address: &Address) -> io::Result<Self> {
-        let (reader, out): (Box<dyn BufRead + Send>, Box<dyn Write + Send>) = match address {
-            Address::Unix(p) => {
-                let s = UnixStream::connect(p).map_err(|e| {
-                    io::Error::new(e.kind(), format!("cannot connect to {}: {e}", p.display()))
-                })?;
-                (Box::new(BufReader::new(s.try_clone()?)), Box::new(s))
-            }
-            Address::Tcp { addr, .. } => {
-                let s = TcpStream::connect(addr.as_str()).map_err(|e| {
-                    io::Error::new(e.kind(), format!("cannot connect to {addr}: {e}"))
-                })?;
-                (Box::new(BufReader::new(s.try_clone()?)), Box::new(s))
-            }
-        };
+        let (reader, out) = connect(address, Duration::from_secs(2))?;
         let (tx, rx) = channel();
         let pending: Pending = Default::default();
         let p = pending.clone();

@@ -7,8 +7,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use maglev_calibration::BogieParams;
 use maglev_tui::app::{App, Limits, Source};
-use maglev_tui::console::{self, Driver};
-use maglev_tui::live::{Address, Connection};
+use maglev_tui::console::{self, Driver, Live};
+use maglev_tui::live::Address;
 use maglev_tui::replay::Replay;
 
 #[derive(Parser)]
@@ -83,13 +83,14 @@ fn prepare(cli: &Cli) -> Result<(App, Driver), String> {
         None => {
             let limits = Limits::from_params(&params(cli.params.as_deref())?);
             let addr = address(cli)?;
-            let mut c = Connection::open(&addr).map_err(|e| e.to_string())?;
-            console::greet(&mut c).map_err(|e| format!("{}: {e}", addr.describe()))?;
             let source = Source::Live {
                 address: addr.describe(),
-                connected: true,
+                connected: false,
             };
-            Ok((App::new(source, limits), Driver::Live(c)))
+            let mut app = App::new(source, limits);
+            // Not reached yet: the console waits for the server and reconnects.
+            let live = Live::new(addr, &mut app);
+            Ok((app, Driver::Live(Box::new(live))))
         }
     }
 }

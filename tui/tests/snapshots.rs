@@ -7,7 +7,7 @@
 mod common;
 
 use common::{check_snapshot, fg_at, find, live_app, render, text};
-use maglev_tui::app::{Action, App, Overlay};
+use maglev_tui::app::{Action, App, Overlay, Source};
 use maglev_tui::views::{self, bogie, charts, events, interlocks, loop_health, stages};
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use ratatui::layout::Rect;
@@ -192,7 +192,7 @@ fn between_runs_the_interlock_panel_shows_the_finished_runs_first_fault() {
     app.apply_reply(
         "status",
         &serde_json::json!({"v": 1, "ok": true, "you": {"id": 3}, "you_control": true,
-            "controller": {"id": 3}, "clients": [], "run": null, "estop_latched": true,
+            "controller": {"id": 3}, "clients": 1, "run": null, "estop_latched": true,
             "last_run": {"procedure": "six-decentralized", "succeeded": false,
                          "first_fault": "software_estop"}}),
     );
@@ -200,4 +200,47 @@ fn between_runs_the_interlock_panel_shows_the_finished_runs_first_fault() {
     let t = text(&b);
     assert!(t.contains("first fault software_estop"), "{t}");
     assert!(t.contains("LATCHED"), "{t}");
+}
+
+#[test]
+fn the_latch_is_unknown_until_the_server_says_and_again_when_it_goes_away() {
+    let mut app = App::new(
+        Source::Live {
+            address: "unix:/run/maglevd.sock".into(),
+            connected: false,
+        },
+        common::limits(),
+    );
+    let t = text(&render(160, 48, |f| views::draw(f, &app)));
+    assert!(t.contains("e-stop      UNKNOWN"), "{t}");
+    assert!(t.contains("DISCONNECTED (reconnecting)"), "{t}");
+    app.set_connected(true);
+    app.apply_line(&serde_json::json!({"v": 1, "stream": "latch", "estop_latched": true, "latched_by": "estop"}));
+    let t = text(&render(160, 48, |f| views::draw(f, &app)));
+    assert!(t.contains("LATCHED (k: acknowledge)"), "{t}");
+    app.set_connected(false);
+    let t = text(&render(160, 48, |f| views::draw(f, &app)));
+    assert!(t.contains("UNKNOWN"), "{t}");
+}
+
+#[test]
+fn an_estop_the_api_does_not_confirm_tells_the_operator_to_press_the_hardware_button() {
+    let mut app = live_app();
+    app.estop_pressed();
+    app.estop_result(Err(
+        "cannot connect to /run/maglevd.sock: Connection refused".into(),
+    ));
+    assert!(app.estop.pending, "still to be sent again");
+    for (w, h) in SIZES {
+        let t = text(&render(w, h, |f| views::draw(f, &app)));
+        assert!(t.contains("PRESS THE HARDWARE E-STOP"), "{w}x{h}:\n{t}");
+    }
+    app.estop_result(Ok(
+        serde_json::json!({"v": 1, "ok": true, "estop": true, "run_stopped": true}),
+    ));
+    assert!(!app.estop.pending);
+    assert_eq!(app.session.estop_latched, Some(true));
+    let t = text(&render(160, 48, |f| views::draw(f, &app)));
+    assert!(!t.contains("PRESS THE HARDWARE E-STOP"), "{t}");
+    assert!(t.contains("E-STOP sent: run stopped"), "{t}");
 }

@@ -150,6 +150,10 @@ pub fn serve(opts: ServeOptions, stop: Arc<AtomicBool>) -> io::Result<()> {
     };
     let listener = bind(&opts.socket, group.as_ref().map(|g| g.gid))?;
     listener.set_nonblocking(true)?;
+    deepen_backlog(&listener);
+    if let Some(l) = &tcp {
+        deepen_backlog(l);
+    }
     let ours = std::fs::metadata(&opts.socket).map(|m| (m.dev(), m.ino()))?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(RUNTIME_WORKERS)
@@ -274,6 +278,22 @@ async fn accept(
                 Err(e) => back_off("tcp accept", e).await,
             },
         }
+    }
+}
+
+/// The kernel's queue of connections not yet accepted: std listens with
+/// 128, which a burst of connects fills while the accept task works
+/// (then a connect blocks, an e-stop's too); the kernel caps it at
+/// `net.core.somaxconn` (4096 by default). Listening again only resizes it.
+pub const LISTEN_BACKLOG: i32 = 4096;
+
+fn deepen_backlog(l: &impl std::os::unix::io::AsRawFd) {
+    // SAFETY: listen(2) on a socket we own that already listens.
+    if unsafe { libc::listen(l.as_raw_fd(), LISTEN_BACKLOG) } != 0 {
+        tracing::warn!(
+            "cannot deepen the listen backlog: {}",
+            io::Error::last_os_error()
+        );
     }
 }
 

@@ -32,7 +32,10 @@ pub fn render_top(f: &mut Frame, area: Rect, app: &App) {
                 Span::raw(format!("{address} ")),
             ];
             if !connected {
-                v.push(Span::styled("DISCONNECTED ", bold.fg(Color::Red)));
+                v.push(Span::styled(
+                    "DISCONNECTED (reconnecting) ",
+                    bold.fg(Color::Red),
+                ));
             }
             v.push(Span::raw(format!("| {} ", role_text(app))));
             v
@@ -58,9 +61,20 @@ pub fn render_top(f: &mut Frame, area: Rect, app: &App) {
 pub fn render_status(f: &mut Frame, area: Rect, app: &App) {
     let window = format!("w chart {:.0}s", app.ui.window_s());
     let line = match &app.source {
+        Source::Live { .. } if app.estop.failure.is_some() => Line::from(Span::styled(
+            "E-STOP NOT CONFIRMED: THE API CANNOT BE REACHED. PRESS THE HARDWARE E-STOP. (retrying)",
+            Style::default()
+                .fg(Color::White)
+                .bg(Color::Red)
+                .add_modifier(Modifier::BOLD | Modifier::SLOW_BLINK),
+        )),
         Source::Live { .. } => Line::from(vec![
             Span::styled(
-                format!("[{ESTOP_KEY}] E-STOP"),
+                if app.estop.pending {
+                    format!("[{ESTOP_KEY}] E-STOP (sending)")
+                } else {
+                    format!("[{ESTOP_KEY}] E-STOP")
+                },
                 Style::default()
                     .fg(Color::White)
                     .bg(Color::Red)

@@ -56,15 +56,17 @@ pub fn render(f: &mut Frame, area: Rect, app: &App) {
         ]),
     ];
     if let Source::Live { .. } = app.source {
-        let latch = if app.session.estop_latched && app.session.latched_at_boot {
-            Span::styled(
+        let latch = match app.session.estop_latched {
+            None => Span::styled(
+                "UNKNOWN (the server has not said)",
+                level_style(Level::Warn),
+            ),
+            Some(true) if app.session.latched_at_boot => Span::styled(
                 "LATCHED at start (k: acknowledge)",
                 level_style(Level::Alarm),
-            )
-        } else if app.session.estop_latched {
-            Span::styled("LATCHED (k: acknowledge)", level_style(Level::Alarm))
-        } else {
-            Span::styled("clear", level_style(Level::Ok))
+            ),
+            Some(true) => Span::styled("LATCHED (k: acknowledge)", level_style(Level::Alarm)),
+            Some(false) => Span::styled("clear", level_style(Level::Ok)),
         };
         lines.push(Line::from(vec![label("e-stop"), latch]));
     }

@@ -80,9 +80,10 @@ pub fn live_app() -> App {
     let me = json!({"id": 3, "uid": 1000, "gid": 1000, "pid": 4242});
     app.apply_reply(
         "status",
-        &json!({"v": 1, "ok": true, "you": me, "you_control": true, "controller": me,
-                "clients": [me, {"id": 4, "uid": 1001, "gid": 1001, "pid": 77}],
-                "run": null, "runs": 0, "last_run": null, "estop_latched": false}),
+        &json!({"v": 1, "ok": true, "you": me, "you_control": true,
+                "controller": {"id": 3, "uid": 1000, "user": "ada"},
+                "clients": 2, "run": null, "runs": 0, "last_run": null,
+                "estop_latched": false, "latched_by": null}),
     );
     app.apply_reply(
         "procedures",
