@@ -751,3 +751,63 @@ fn an_unknown_group_makes_serve_exit_with_one_sentence() {
     );
     assert!(!dir.path().join("s.sock").exists());
 }
+
+#[test]
+fn the_last_telemetry_window_shows_the_latched_estop_to_every_subscriber() {
+    let server = Server::start(&["--lockstep"]);
+    let mut fast = server.client();
+    let mut slow = server.client();
+    let mut op = server.client();
+    for (c, rate) in [(&mut fast, 1000), (&mut slow, 7)] {
+        let r = c.req(json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": rate}));
+        assert_ok(&r);
+        // The latch comes first, as it stands.
+        let l = c.next().unwrap();
+        assert_eq!(l["stream"], json!("latch"), "{l}");
+        assert_eq!(l["latched_by"], json!("boot"), "{l}");
+    }
+    op.operate();
+    assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
+    // The e-stop once the fast subscriber sees the lift.
+    loop {
+        let w = fast.next().expect("telemetry");
+        if w["stream"] == json!("telemetry") && w["stage"] == json!("lift") {
+            break;
+        }
+    }
+    assert_ok(&op.simple("estop"));
+    let last_run = wait_for_run_end(&mut op);
+    let ticks = last_run["ticks"].as_u64().expect("ticks");
+    for (name, c) in [("1000 Hz", &mut fast), ("7 Hz", &mut slow)] {
+        let mut last = None;
+        let mut latch = None;
+        loop {
+            let v = c.next().expect("the stream");
+            match v["stream"].as_str() {
+                Some("telemetry") => last = Some(v),
+                Some("latch") => latch = Some(v),
+                Some("event") if v["event"] == json!("finished") => break,
+                _ => {}
+            }
+        }
+        let last = last.expect("windows");
+        let end = last["tick"].as_u64().unwrap() + last["ticks"].as_u64().unwrap() - 1;
+        println!(
+            "{name}: last window ticks {}..={end} of {ticks}, first fault {}",
+            last["tick"], last["first_fault"]
+        );
+        assert_eq!(
+            end + 1,
+            ticks,
+            "{name}: the run's last ticks are in its last window: {last}"
+        );
+        assert_eq!(
+            last["first_fault"],
+            json!("software_estop"),
+            "{name}: {last}"
+        );
+        assert_eq!(last["amplifier_enable"], json!(false), "{name}: {last}");
+        let latch = latch.expect("the latch line");
+        assert_eq!(latch["latched_by"], json!("estop"), "{name}: {latch}");
+    }
+}
