@@ -2,7 +2,8 @@
 //! on its own thread ([`rt`]) runs staged procedures from files
 //! ([`procedure`]) with the controllers of `maglev-controllers`, keeps the
 //! interlocks' hooks ([`interlock`]), and publishes one [`sample::Sample`]
-//! per tick to an MCAP logger on another thread ([`logger`]). [`run`] ties
+//! per tick to an MCAP logger on another thread ([`logger`]), whose logs
+//! [`logread`] reads finalized or cut short. [`run`] ties
 //! it together for the CLI and the end-to-end tests.
 
 pub mod affinity;
@@ -12,6 +13,7 @@ pub mod histogram;
 pub mod insitu;
 pub mod interlock;
 pub mod logger;
+pub mod logread;
 pub mod procedure;
 pub mod profile;
 pub mod rt;

@@ -73,30 +73,89 @@ pub struct LoggerSetup {
     pub max_file_bytes: Option<u64>,
 }
 
-/// The log file, refusing to grow past its cap as a full disk would.
+/// The log file, refusing to grow past its cap as a full disk would. After
+/// its first failed write it refuses every later one: nothing is ever
+/// appended after a partial record, so what is on disk is whole records and
+/// at most one cut short ([`crate::logread::extent`] finds where), which
+/// [`seal_after_failure`] cuts back.
 struct LogFile {
     file: File,
     cap: Option<u64>,
     pos: u64,
+    failed: bool,
+}
+
+impl LogFile {
+    fn refuse(&mut self, e: std::io::Error) -> std::io::Error {
+        self.failed = true;
+        e
+    }
 }
 
 impl Write for LogFile {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.failed {
+            return Err(std::io::Error::other(
+                "an earlier write to the log failed: nothing more is written",
+            ));
+        }
         if let Some(cap) = self.cap {
             if self.pos + buf.len() as u64 > cap {
-                return Err(std::io::Error::other(format!(
+                return Err(self.refuse(std::io::Error::other(format!(
                     "the log would pass log.max_file_bytes ({cap} bytes)"
-                )));
+                ))));
             }
         }
-        let n = self.file.write(buf)?;
-        self.pos += n as u64;
-        Ok(n)
+        match self.file.write(buf) {
+            Ok(n) => {
+                self.pos += n as u64;
+                Ok(n)
+            }
+            Err(e) => Err(self.refuse(e)),
+        }
     }
 
     fn flush(&mut self) -> std::io::Result<()> {
+        if self.failed {
+            return Err(std::io::Error::other("an earlier write to the log failed"));
+        }
         self.file.flush()
     }
+}
+
+/// After a failed write (a full disk, an I/O error, the cap): the log cut
+/// back to its last whole record, and given the 50-byte end marker
+/// ([`crate::logread::end_marker`]) if there is room, so every reader, the
+/// official ones' included, reads it up to there (never past `cap`,
+/// `log.max_file_bytes`). What it did, for the report.
+fn seal_after_failure(path: &std::path::Path, cap: Option<u64>) -> String {
+    let sealed = (|| -> std::io::Result<String> {
+        let mut f = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)?;
+        let extent = crate::logread::extent(&mut f)?.map_err(std::io::Error::other)?;
+        f.set_len(extent.complete_bytes)?;
+        f.seek(SeekFrom::Start(extent.complete_bytes))?;
+        let marker = crate::logread::end_marker();
+        let room = cap.is_none_or(|c| extent.complete_bytes + marker.len() as u64 <= c);
+        let marked = if room {
+            f.write_all(&marker).and_then(|()| f.sync_all())
+        } else {
+            Err(std::io::Error::other("past log.max_file_bytes"))
+        };
+        if marked.is_err() {
+            f.set_len(extent.complete_bytes)?;
+        }
+        Ok(format!(
+            "the log was cut back to its last whole record ({} of {} bytes){}; `maglevd log recover` makes a finalized copy",
+            extent.complete_bytes,
+            extent.file_bytes,
+            if marked.is_ok() { " and given an end marker" } else { " (no room for an end marker)" }
+        ))
+    })();
+    sealed
+        .unwrap_or_else(|e| format!("the log could not be cut back to its last whole record: {e}"))
 }
 
 impl Seek for LogFile {
@@ -261,6 +320,9 @@ struct Channels {
 
 struct Log {
     writer: Writer<BufWriter<LogFile>>,
+    /// The same file, to sync it after each flush: a power loss loses at
+    /// most what came since (`log.flush_interval_s`).
+    sync: File,
     ch: Channels,
     seq: BTreeMap<u16, u32>,
     last_log_time: u64,
@@ -282,10 +344,14 @@ impl Log {
             .chunk_size(Some(setup.chunk_size_bytes))
             .profile("ros2")
             .library(format!("maglevd {}", env!("CARGO_PKG_VERSION")));
+        let sync = file
+            .try_clone()
+            .map_err(|e| format!("cannot open the log {} twice: {e}", setup.path.display()))?;
         let file = LogFile {
             file,
             cap: setup.max_file_bytes,
             pos: 0,
+            failed: false,
         };
         let mut writer = opts
             .create(BufWriter::with_capacity(1 << 20, file))
@@ -365,6 +431,7 @@ impl Log {
         writer.flush().map_err(e)?;
         Ok(Self {
             writer,
+            sync,
             ch: Channels {
                 sample,
                 stage,
@@ -559,6 +626,7 @@ pub fn spawn_tapped(
     let mut log = Log::open(&setup)?;
     let (tx, rx) = mpsc::channel::<Control>();
     let flush_interval = setup.flush_interval;
+    let cap = setup.max_file_bytes;
     let failed = Arc::new(AtomicBool::new(false));
     let mut health = Health {
         failed: failed.clone(),
@@ -606,7 +674,11 @@ pub fn spawn_tapped(
                 }
                 if last_flush.elapsed() >= flush_interval {
                     if health.ok() {
-                        let r = log.writer.flush().map_err(|e| with_causes(&e));
+                        let r = log
+                            .writer
+                            .flush()
+                            .map_err(|e| with_causes(&e))
+                            .and_then(|()| log.sync.sync_data().map_err(|e| e.to_string()));
                         health.check(r, expected_tick.saturating_sub(1));
                     }
                     log.report.flushes += 1;
@@ -647,11 +719,11 @@ pub fn spawn_tapped(
             let mut report = log.report;
             report.cpu_s = thread_cpu_s() - cpu0;
             report.wall_s = wall.elapsed().as_secs_f64();
+            drop(log.writer);
             if let Some((e, tick)) = health.error {
-                report.error = Some(e);
+                report.error = Some(format!("{e}; {}", seal_after_failure(&report.path, cap)));
                 report.failed_at_tick = Some(tick);
             }
-            drop(log.writer);
             report.bytes = std::fs::metadata(&report.path)
                 .map(|m| m.len())
                 .unwrap_or(0);

@@ -137,6 +137,12 @@ enum Cmd {
         #[arg(long, value_name = "NAME")]
         group: Option<String>,
     },
+    /// Run logs: recover the readable part of one cut short (kill -9,
+    /// power loss, full disk).
+    Log {
+        #[command(subcommand)]
+        command: LogCmd,
+    },
     /// Sends requests to `maglevd serve` on one connection and prints each
     /// reply line; exits 0 if every reply is ok, 1 at the first refusal, 2
     /// when the server cannot be reached.
@@ -151,6 +157,52 @@ enum Cmd {
         #[arg(required = true)]
         requests: Vec<String>,
     },
+}
+
+#[derive(Subcommand)]
+enum LogCmd {
+    /// Writes a finalized copy (summary, indexes, statistics) of a log
+    /// with every whole record of FILE, up to its last complete chunk.
+    Recover {
+        file: PathBuf,
+        /// The copy (default: FILE's name with `.recovered.mcap`); refused if it exists.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+/// `maglevd log recover`: the copy, and one line saying what it holds.
+fn log_recover(file: &std::path::Path, out: Option<PathBuf>) -> ExitCode {
+    let out = out.unwrap_or_else(|| {
+        let stem = file
+            .file_stem()
+            .map_or_else(|| "log".into(), |s| s.to_string_lossy().into_owned());
+        file.with_file_name(format!("{stem}.recovered.mcap"))
+    });
+    match maglevd::logread::recover(file, &out) {
+        Ok(r) => {
+            let topics: Vec<String> = r.topics.iter().map(|(t, n)| format!("{t} {n}")).collect();
+            println!(
+                "{}: {} of {} bytes in whole records ({}); {} messages ({}){}; wrote {}",
+                file.display(),
+                r.extent.complete_bytes,
+                r.extent.file_bytes,
+                if r.extent.finalized {
+                    "it was finalized"
+                } else {
+                    "it was not finalized"
+                },
+                r.messages,
+                topics.join(", "),
+                r.stopped.map_or(String::new(), |s| format!(
+                    "; stopped at a damaged record: {s}"
+                )),
+                out.display()
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => refused(e),
+    }
 }
 
 fn main() -> ExitCode {
@@ -330,6 +382,9 @@ fn main() -> ExitCode {
                 Err(e) => refused(e),
             }
         }
+        Cmd::Log {
+            command: LogCmd::Recover { file, out },
+        } => log_recover(&file, out),
         Cmd::Procedures { config } => match maglevd::procedures(config.as_deref()) {
             Ok(text) => {
                 print!("{text}");

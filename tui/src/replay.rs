@@ -1,4 +1,5 @@
-//! Replay: an MCAP log of a run, turned into the same stream lines the
+//! Replay: an MCAP log of a run (finalized, or cut short by a crash or a
+//! full disk: read up to its last whole chunk), turned into the same stream lines the
 //! server sends (telemetry windows folded by the server's own
 //! `Decimator`, the stage and event channels' JSON as they are), so the
 //! views show a log as they show a live run. The bogie's parameters and
@@ -9,6 +10,7 @@ use std::path::Path;
 use maglev_calibration::BogieParams;
 use maglevd::api::telemetry::{stage_plan, Decimator};
 use maglevd::logger::{EVENTS_TOPIC, SAMPLE_TOPIC, STAGE_TOPIC, SUMMARY_TOPIC};
+use maglevd::logread::Log;
 use maglevd::procedure::ProcedureFile;
 use serde_json::{json, Value};
 
@@ -33,24 +35,15 @@ pub struct Replay {
     pub summary: Option<Value>,
 }
 
-fn attachment_text(
-    bytes: &[u8],
-    role: &str,
-    file: &str,
-) -> Result<Option<(String, String)>, String> {
-    let Some(summary) = mcap::Summary::read(bytes).map_err(|e| format!("{file}: {e}"))? else {
-        return Err(format!(
-            "{file}: no summary section (the log was not finalized)"
-        ));
-    };
-    for a in &summary.attachment_indexes {
-        let a = mcap::read::attachment(bytes, a).map_err(|e| format!("{file}: {e}"))?;
-        let Some((r, path)) = a.name.split_once(':') else {
+/// The attachment of `role` (named `role:path`) as text, with its path.
+fn attachment_text(log: &Log, role: &str, file: &str) -> Result<Option<(String, String)>, String> {
+    for (name, data) in log.attachments() {
+        let Some((r, path)) = name.split_once(':') else {
             continue;
         };
         if r == role {
-            let text = String::from_utf8(a.data.to_vec())
-                .map_err(|_| format!("{file}: attachment {} is not UTF-8", a.name))?;
+            let text = String::from_utf8(data)
+                .map_err(|_| format!("{file}: attachment {name} is not UTF-8"))?;
             return Ok(Some((path.to_string(), text)));
         }
     }
@@ -62,7 +55,9 @@ impl Replay {
     pub fn open(path: &Path) -> Result<Self, String> {
         let file = path.display().to_string();
         let bytes = std::fs::read(path).map_err(|e| format!("cannot read {file}: {e}"))?;
-        let params = match attachment_text(&bytes, "params", &file)? {
+        // Finalized or cut short (kill -9, power loss, full disk): up to its last whole chunk.
+        let log = Log::new(&bytes).map_err(|e| format!("{file}: {e}"))?;
+        let params = match attachment_text(&log, "params", &file)? {
             Some((origin, text)) => BogieParams::from_toml_str(&text, Path::new(&origin))
                 .map_err(|e| format!("{file}: the attached parameter file: {e}"))?,
             None => {
@@ -74,7 +69,7 @@ impl Replay {
         let limits = Limits::from_params(&params);
         let mut plan = None;
         let mut procedure = None;
-        if let Some((origin, text)) = attachment_text(&bytes, "procedure", &file)? {
+        if let Some((origin, text)) = attachment_text(&log, "procedure", &file)? {
             let p: ProcedureFile = toml::from_str(&text)
                 .map_err(|e| format!("{file}: the attached procedure {origin}: {e}"))?;
             plan = Some(stage_plan(&p));
@@ -82,26 +77,32 @@ impl Replay {
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned());
         }
-        let stream = mcap::MessageStream::new(&bytes).map_err(|e| format!("{file}: {e}"))?;
         let mut samples = Vec::new();
         let mut events: Vec<(u64, Value)> = Vec::new();
         let mut summary = None;
-        for m in stream {
-            let m = m.map_err(|e| format!("{file}: {e}"))?;
-            match m.channel.topic.as_str() {
-                SAMPLE_TOPIC => samples.push(
-                    decode_cdr(&m.data)
-                        .map_err(|e| format!("{file}: {SAMPLE_TOPIC} #{}: {e}", m.sequence))?,
-                ),
-                STAGE_TOPIC | EVENTS_TOPIC => {
-                    let mut v: Value = serde_json::from_slice(&m.data)
-                        .map_err(|e| format!("{file}: {} #{}: {e}", m.channel.topic, m.sequence))?;
-                    v["stream"] = json!("event");
-                    events.push((v["tick"].as_u64().unwrap_or(0), v));
-                }
-                SUMMARY_TOPIC => summary = serde_json::from_slice(&m.data).ok(),
+        let mut bad = None;
+        log.for_each_message(|m| {
+            if bad.is_some() {
+                return;
+            }
+            match m.topic {
+                SAMPLE_TOPIC => match decode_cdr(m.data) {
+                    Ok(s) => samples.push(s),
+                    Err(e) => bad = Some(format!("{file}: {SAMPLE_TOPIC} #{}: {e}", m.sequence)),
+                },
+                STAGE_TOPIC | EVENTS_TOPIC => match serde_json::from_slice::<Value>(m.data) {
+                    Ok(mut v) => {
+                        v["stream"] = json!("event");
+                        events.push((v["tick"].as_u64().unwrap_or(0), v));
+                    }
+                    Err(e) => bad = Some(format!("{file}: {} #{}: {e}", m.topic, m.sequence)),
+                },
+                SUMMARY_TOPIC => summary = serde_json::from_slice(m.data).ok(),
                 _ => {}
             }
+        });
+        if let Some(e) = bad {
+            return Err(e);
         }
         let Some(last) = samples.last() else {
             return Err(format!("{file}: no {SAMPLE_TOPIC} messages"));

@@ -142,3 +142,39 @@ fn a_file_that_is_not_a_log_is_refused_with_its_name() {
         "{e}"
     );
 }
+
+/// A log cut short, as `kill -9` or a power loss leaves it (no summary, a
+/// chunk cut in half), replays up to its last whole chunk: the same
+/// windows as the whole log's up to there.
+#[test]
+fn a_log_cut_short_replays_up_to_its_last_whole_chunk() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut opts = maglevd::RunOptions::new("six-decentralized");
+    opts.log_dir = Some(dir.path().to_path_buf());
+    let report = maglevd::run(&opts, None).expect("the run starts");
+    let bytes = std::fs::read(&report.log_path).unwrap();
+    let whole = Replay::open(&report.log_path).expect("the whole log");
+    for fraction in [0.3, 0.6, 0.9] {
+        let cut = dir.path().join(format!("cut-{fraction}.mcap"));
+        std::fs::write(&cut, &bytes[..(bytes.len() as f64 * fraction) as usize]).unwrap();
+        let r = Replay::open(&cut).unwrap_or_else(|e| panic!("{fraction}: {e}"));
+        println!(
+            "cut at {:.0} %: replays {:.2} s of {:.2} s",
+            fraction * 100.0,
+            r.end_s,
+            whole.end_s
+        );
+        assert!(
+            r.end_s > 0.0 && r.end_s < whole.end_s,
+            "{fraction}: {}",
+            r.end_s
+        );
+        assert!(r.summary.is_none(), "the summary is written last");
+        let t = r.end_s * 0.9;
+        assert_eq!(
+            r.state_at(t).magnets,
+            whole.state_at(t).magnets,
+            "{fraction}"
+        );
+    }
+}
