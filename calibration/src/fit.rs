@@ -156,7 +156,7 @@ pub fn fit_polynomial(points: &[SweepPoint], limits: &FitLimits) -> Result<Fit, 
         let (rss, _, _) = residuals(&sorted, &c);
         let bic = n * (rss / n).max(1e-300).ln() + (order as f64 + 1.0) * n.ln();
         bic_by_order.push((order, bic));
-        if best.as_ref().map_or(true, |(b, _, _)| bic < *b) {
+        if best.as_ref().is_none_or(|(b, _, _)| bic < *b) {
             best = Some((bic, order, c));
         }
     }
@@ -208,31 +208,65 @@ fn finish(
     })
 }
 
-/// Reads a sweep CSV: a header line, then `reference_si,volts` per line
-/// (comments after `#` and blank lines are skipped). Errors name the line.
-pub fn parse_sweep_csv(text: &str) -> Result<Vec<SweepPoint>, (usize, String)> {
+/// Reads a sweep CSV (the `csv` crate): a header row naming the columns,
+/// `volts` and `reference_<unit>` in `unit` (SI: `m`, `t`, `m_s2`, `a`), in
+/// any order, other columns ignored; then one point per row. A line that
+/// starts with `#` is a comment, and so is the rest of a line after `#`.
+/// A reference column in another unit (`reference_mm`) is refused, naming
+/// the unit expected. Errors name the line.
+pub fn parse_sweep_csv(text: &str, unit: &str) -> Result<Vec<SweepPoint>, (usize, String)> {
+    // Comments off first: the csv crate knows whole-line comments only.
+    let text: String = text
+        .lines()
+        .map(|l| l.split('#').next().unwrap_or(""))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let mut rd = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .trim(csv::Trim::All)
+        .flexible(false)
+        .from_reader(text.as_bytes());
+    let want = format!("reference_{unit}");
+    let headers = rd
+        .headers()
+        .map_err(|e| (1, format!("the header row: {e}")))?
+        .clone();
+    let col = |name: &str| headers.iter().position(|h| h == name);
+    let (Some(r), Some(v)) = (col(&want), col("volts")) else {
+        let other = headers
+            .iter()
+            .find(|h| h.starts_with("reference_") && *h != want);
+        return Err((
+            1,
+            match other {
+                Some(h) => format!(
+                    "the reference column is `{h}`: the sweep must be in SI, a `{want}` column"
+                ),
+                None => format!(
+                    "the header row `{}` must name a `{want}` and a `volts` column",
+                    headers.iter().collect::<Vec<_>>().join(",")
+                ),
+            },
+        ));
+    };
     let mut points = Vec::new();
-    for (i, line) in text.lines().enumerate().skip(1) {
-        let line = line.split('#').next().unwrap_or("").trim();
-        if line.is_empty() {
+    for row in rd.records() {
+        let row = row.map_err(|e| {
+            let line = e.position().map_or(0, |p| p.line() as usize);
+            (line, e.to_string())
+        })?;
+        let line = row.position().map_or(0, |p| p.line() as usize);
+        if row.iter().all(str::is_empty) {
             continue;
         }
-        let mut cols = line.split(',').map(str::trim);
-        let (Some(r), Some(v), None) = (cols.next(), cols.next(), cols.next()) else {
-            return Err((
-                i + 1,
-                format!("`{line}`: expected two columns, reference and volts"),
-            ));
+        let number = |k: usize| -> Result<f64, (usize, String)> {
+            let cell = row.get(k).unwrap_or("");
+            cell.parse::<f64>()
+                .map_err(|e| (line, format!("`{cell}`: {e}")))
         };
-        let reference_si = r
-            .parse::<f64>()
-            .map_err(|e| (i + 1, format!("`{r}`: {e}")))?;
-        let volts = v
-            .parse::<f64>()
-            .map_err(|e| (i + 1, format!("`{v}`: {e}")))?;
         points.push(SweepPoint {
-            volts,
-            reference_si,
+            reference_si: number(r)?,
+            volts: number(v)?,
         });
     }
     Ok(points)

@@ -1,7 +1,9 @@
 //! The lab's parameter and calibration files: their formats, loading with
 //! checksums, validation with errors that name file, field and value, and
-//! the electromagnet laws the parameters describe.
+//! the electromagnet laws the parameters describe; and the command line's
+//! shared exit codes and argument checks ([`cli`]).
 
+pub mod cli;
 pub mod error;
 pub mod fit;
 pub mod load;

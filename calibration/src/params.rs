@@ -713,7 +713,7 @@ impl BogieParams {
             "must be below half of sensors.sample_rate_hz (Nyquist)",
         );
         c.require(
-            aa.order >= 2 && aa.order % 2 == 0 && aa.order <= 12,
+            aa.order >= 2 && aa.order.is_multiple_of(2) && aa.order <= 12,
             "sensors.anti_alias_filter.order",
             aa.order,
             "must be an even number from 2 to 12",

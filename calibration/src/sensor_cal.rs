@@ -214,16 +214,21 @@ impl LinearRecord {
     }
 }
 
-fn is_iso_date(s: &str) -> bool {
-    let b = s.as_bytes();
-    b.len() == 10
-        && b[4] == b'-'
-        && b[7] == b'-'
-        && b.iter()
-            .enumerate()
-            .all(|(i, c)| i == 4 || i == 7 || c.is_ascii_digit())
-        && (1..=12).contains(&s[5..7].parse::<u32>().unwrap_or(0))
-        && (1..=31).contains(&s[8..10].parse::<u32>().unwrap_or(0))
+/// A record's date: `YYYY-MM-DD`, a day of the calendar (`time` knows
+/// that 2024-02-30 is not one).
+pub fn is_iso_date(s: &str) -> bool {
+    time::Date::parse(s, ISO_DATE).is_ok()
+}
+
+const ISO_DATE: &[time::format_description::BorrowedFormatItem<'static>] =
+    time::macros::format_description!("[year]-[month]-[day]");
+
+/// Today's date in UTC, as a record carries it.
+pub fn today_utc() -> String {
+    time::OffsetDateTime::now_utc()
+        .date()
+        .format(ISO_DATE)
+        .unwrap_or_default()
 }
 
 impl SensorCalibration {

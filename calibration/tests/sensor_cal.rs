@@ -261,9 +261,25 @@ fn a_linear_sensor_fits_its_offset_and_gain() {
 
 #[test]
 fn a_sweep_csv_names_the_line_it_cannot_read() {
-    let points = parse_sweep_csv("reference_m,volts\n0.001,0.5\n0.002,1.0 # block 2\n\n").unwrap();
+    let points =
+        parse_sweep_csv("reference_m,volts\n0.001,0.5\n0.002,1.0 # block 2\n\n", "m").unwrap();
     assert_eq!(points.len(), 2);
-    let (line, why) = parse_sweep_csv("reference_m,volts\n0.001,0.5\n0.002,x\n").unwrap_err();
+    let (line, why) = parse_sweep_csv("reference_m,volts\n0.001,0.5\n0.002,x\n", "m").unwrap_err();
     assert_eq!(line, 3);
     assert!(why.contains("`x`"), "{why}");
+    // Columns by name, in any order, others ignored.
+    let p = parse_sweep_csv("block,volts,reference_m\n1,0.5,0.001\n", "m").unwrap();
+    assert_eq!(p[0].reference_si, 0.001);
+    assert_eq!(p[0].volts, 0.5);
+    // A sweep in millimetres says so in its header, and is refused.
+    let (line, why) = parse_sweep_csv("reference_mm,volts\n1.0,0.5\n", "m").unwrap_err();
+    assert_eq!(line, 1);
+    assert!(
+        why.contains("`reference_mm`") && why.contains("`reference_m`"),
+        "{why}"
+    );
+    let (_, why) = parse_sweep_csv("0.001,0.5\n", "m").unwrap_err();
+    assert!(why.contains("header row"), "{why}");
+    let (line, why) = parse_sweep_csv("reference_m,volts\n0.001,0.5,7\n", "m").unwrap_err();
+    assert_eq!(line, 2, "{why}");
 }

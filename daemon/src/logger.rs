@@ -737,46 +737,34 @@ pub fn spawn_tapped(
     })
 }
 
-/// `YYYYMMDDTHHMMSS.mmmZ` for a time in ns since the Unix epoch (UTC).
+/// `t` (ns since the Unix epoch) as UTC, formatted by `time` (the
+/// calibration records' dates use the same crate); before the epoch or
+/// beyond `time`'s range, the epoch.
+fn utc(epoch_ns: u64, format: &[time::format_description::BorrowedFormatItem<'_>]) -> String {
+    let t = time::OffsetDateTime::from_unix_timestamp_nanos(i128::from(epoch_ns))
+        .unwrap_or(time::OffsetDateTime::UNIX_EPOCH);
+    t.format(format).unwrap_or_default()
+}
+
+/// `YYYYMMDDTHHMMSS.mmmZ` for a time in ns since the Unix epoch (UTC): a
+/// log's file name.
 pub fn utc_stamp(epoch_ns: u64) -> String {
-    let secs = epoch_ns / 1_000_000_000;
-    let ms = (epoch_ns / 1_000_000) % 1000;
-    let (y, mo, d) = civil_from_days((secs / 86_400) as i64);
-    let s = secs % 86_400;
-    format!(
-        "{y:04}{mo:02}{d:02}T{:02}{:02}{:02}.{ms:03}Z",
-        s / 3600,
-        (s / 60) % 60,
-        s % 60
+    utc(
+        epoch_ns,
+        time::macros::format_description!(
+            "[year][month][day]T[hour][minute][second].[subsecond digits:3]Z"
+        ),
     )
 }
 
-/// ISO 8601 for the metadata.
+/// ISO 8601 with nanoseconds, for the metadata.
 pub fn utc_iso(epoch_ns: u64) -> String {
-    let secs = epoch_ns / 1_000_000_000;
-    let (y, mo, d) = civil_from_days((secs / 86_400) as i64);
-    let s = secs % 86_400;
-    format!(
-        "{y:04}-{mo:02}-{d:02}T{:02}:{:02}:{:02}.{:09}Z",
-        s / 3600,
-        (s / 60) % 60,
-        s % 60,
-        epoch_ns % 1_000_000_000
+    utc(
+        epoch_ns,
+        time::macros::format_description!(
+            "[year]-[month]-[day]T[hour]:[minute]:[second].[subsecond digits:9]Z"
+        ),
     )
-}
-
-/// Howard Hinnant's days-to-civil algorithm.
-fn civil_from_days(z: i64) -> (i64, u32, u32) {
-    let z = z + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let y = yoe + era * 400;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
-    (if m <= 2 { y + 1 } else { y }, m, d)
 }
 
 /// Names the stage for a sample's `stage` byte.

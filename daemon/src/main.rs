@@ -6,6 +6,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
+use maglev_calibration::cli::{outcome, positive_seconds};
 use maglevd::{Backend, RunOptions};
 
 #[derive(Parser)]
@@ -40,7 +41,7 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Abort this many seconds into the run (a drill of the controlled landing).
-        #[arg(long)]
+        #[arg(long, value_parser = positive_seconds)]
         abort_after: Option<f64>,
         /// A sensor calibration file (calibration/README.md) for the volts -> SI models.
         #[arg(long)]
@@ -73,8 +74,8 @@ enum Cmd {
         #[arg(long)]
         config: Option<PathBuf>,
         /// Ticks of I/O to time.
-        #[arg(long, default_value_t = 10_000)]
-        ticks: usize,
+        #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u32).range(1..=100_000_000))]
+        ticks: u32,
     },
     /// Runs an in-situ calibration procedure with the bogie at rest on its
     /// skids (zero-offsets, resting-gap, amplifier, flux-cross-check, or all
@@ -150,7 +151,7 @@ enum Cmd {
         #[arg(long)]
         socket: Option<PathBuf>,
         /// Seconds to wait for each reply.
-        #[arg(long, default_value_t = 30.0)]
+        #[arg(long, default_value_t = 30.0, value_parser = positive_seconds)]
         timeout: f64,
         /// JSON requests (`{"v":1,"req":"start","procedure":"six-decentralized"}`)
         /// or bare names of requests without arguments (`status`, `take_control`).
@@ -272,7 +273,7 @@ fn main() -> ExitCode {
             }
         }
         Cmd::HwCheck { config, ticks } => {
-            match maglevd::run::hw_check_report(config.as_deref(), ticks) {
+            match maglevd::run::hw_check_report(config.as_deref(), ticks as usize) {
                 Ok((text, passed)) => {
                     print!("{text}");
                     outcome(passed)
@@ -310,10 +311,7 @@ fn main() -> ExitCode {
             let path = opts.socket.clone();
             match maglevd::api::serve(opts, stop) {
                 Ok(()) => ExitCode::SUCCESS,
-                Err(e) => {
-                    eprintln!("maglevd: cannot serve on {}: {e}", path.display());
-                    ExitCode::from(2)
-                }
+                Err(e) => refused(format!("cannot serve on {}: {e}", path.display())),
             }
         }
         Cmd::Ctl {
@@ -322,7 +320,7 @@ fn main() -> ExitCode {
             requests,
         } => {
             let socket = socket.unwrap_or_else(maglevd::api::default_socket_path);
-            let timeout = std::time::Duration::from_secs_f64(timeout.clamp(0.001, 86_400.0));
+            let timeout = std::time::Duration::from_secs_f64(timeout.min(86_400.0));
             match maglevd::api::client::send(&socket, &requests, timeout, true) {
                 Ok(replies) => {
                     for r in &replies {
@@ -337,10 +335,7 @@ fn main() -> ExitCode {
                         });
                     outcome(all_ok)
                 }
-                Err(e) => {
-                    eprintln!("maglevd ctl: {e}");
-                    ExitCode::from(2)
-                }
+                Err(e) => maglev_calibration::cli::refused("maglevd ctl", e),
             }
         }
         Cmd::Calibrate {
@@ -395,17 +390,7 @@ fn main() -> ExitCode {
     }
 }
 
-/// 0 when what ran succeeded, 1 when it ran and failed.
-fn outcome(succeeded: bool) -> ExitCode {
-    if succeeded {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
-    }
-}
-
 /// 2: it could not start (the error names the file, field and value).
 fn refused(e: impl std::fmt::Display) -> ExitCode {
-    eprintln!("maglevd: {e}");
-    ExitCode::from(2)
+    maglev_calibration::cli::refused("maglevd", e)
 }

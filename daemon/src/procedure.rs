@@ -629,11 +629,12 @@ pub fn procedures_dir() -> PathBuf {
     crate::config::tidy(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../calibration/procedures"))
 }
 
-/// Resolves `PROCEDURE` on the command line: a path to a file, or the name
-/// of a file in `dir` (with or without `.toml`).
+/// Resolves `PROCEDURE` on the command line: a path to a file (or to a
+/// directory, which the caller refuses as such), or the name of a file in
+/// `dir` (with or without `.toml`).
 pub fn resolve(name_or_path: &str, dir: &Path) -> PathBuf {
     let as_path = Path::new(name_or_path);
-    if as_path.is_file() {
+    if as_path.is_file() || as_path.is_dir() {
         return as_path.to_path_buf();
     }
     let file = if name_or_path.ends_with(".toml") {

@@ -241,6 +241,13 @@ pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
             .map_err(|e| DaemonError::Backend(format!("{}: {e}", config.channel_map.display())))?;
     }
     let path = procedure::resolve(&opts.procedure, &config.procedures_dir);
+    if path.is_dir() {
+        return Err(FileError::whole_file(
+            &path,
+            "is a directory, not a procedure file (name a .toml file, or a procedure `maglevd procedures` lists)",
+        )
+        .into());
+    }
     if !path.is_file() {
         return Err(FileError::whole_file(
             &path,

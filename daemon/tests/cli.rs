@@ -215,3 +215,90 @@ fn a_config_may_require_a_calibration_for_the_simulator_too_but_never_waive_it_f
         "{err}"
     );
 }
+
+#[test]
+fn impossible_arguments_are_refused_before_anything_runs() {
+    for (args, needle) in [
+        (
+            &["run", "six-decentralized", "--abort-after", "NaN"][..],
+            "not a time",
+        ),
+        (
+            &["run", "six-decentralized", "--abort-after=-1"][..],
+            "not a time",
+        ),
+        (&["ctl", "--timeout", "NaN", "status"][..], "not a time"),
+        (&["hw-check", "--ticks", "0"][..], "--ticks"),
+    ] {
+        let (code, _, err) = maglevd(args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+    // A directory named as a procedure is a directory, not a missing file.
+    let dir = tempfile::tempdir().unwrap();
+    let (code, _, err) = maglevd(&["check", dir.path().to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("is a directory, not a procedure file"),
+        "{err}"
+    );
+    // `log recover` of what is not a log.
+    let notes = dir.path().join("notes.mcap");
+    std::fs::write(&notes, "not a log").unwrap();
+    let (code, _, err) = maglevd(&["log", "recover", notes.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("not an MCAP log"), "{err}");
+}
+
+#[test]
+fn a_config_that_weakens_a_safety_reaction_warns_at_every_start_and_is_in_the_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let manifest = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = std::fs::read_to_string(manifest.join("maglevd.toml"))
+        .unwrap()
+        .replace(
+            "\"../calibration",
+            &format!("\"{}", manifest.join("../calibration").display()),
+        )
+        .replace(
+            "\nestop = { reaction = \"safe_off\", deadline_s = 0.0002 }",
+            "\nestop = { reaction = \"warn\", deadline_s = 0.0002 }",
+        );
+    let path = dir.path().join("weak.toml");
+    std::fs::write(&path, config).unwrap();
+    let warning = "interlocks.estop.reaction = warn, weaker than the built-in safe_off";
+    let (code, out, err) = maglevd(&[
+        "check",
+        "six-decentralized",
+        "--config",
+        path.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains(warning) && err.contains(warning),
+        "{out}\n{err}"
+    );
+    let (code, _, err) = maglevd(&[
+        "run",
+        "six-decentralized",
+        "--config",
+        path.to_str().unwrap(),
+        "--log-dir",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains(warning), "{err}");
+    let log = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .expect("the log");
+    let bytes = std::fs::read(&log).unwrap();
+    let l = maglevd::logread::Log::new(&bytes).unwrap();
+    let run = l
+        .metadata()
+        .into_iter()
+        .find(|m| m.name == "maglevd.run")
+        .expect("maglevd.run");
+    assert_eq!(run.metadata["weakened_safety"], warning);
+}

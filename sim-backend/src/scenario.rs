@@ -103,6 +103,39 @@ impl Scenario {
     }
 }
 
+impl Scenario {
+    /// The checks that need the bogie: a levitated start must put every
+    /// gap between the rail (0) and the skids (`gap.resting_m`), and the
+    /// bogie's lateral offset inside the lasers' range. A gap in
+    /// millimetres typed as metres (10 for 0.010) is refused here, not
+    /// simulated into a CSV that diverges.
+    pub fn check_against(&self, file: &Path, params: &BogieParams) -> Result<(), FileError> {
+        let mut c = Checker::new(file);
+        if let InitialState::Levitated {
+            gap_m, lateral_m, ..
+        } = self.initial
+        {
+            let resting = params.gap.resting_m;
+            c.require(
+                gap_m > 0.0 && gap_m <= resting,
+                "initial.gap_m",
+                gap_m,
+                &format!(
+                    "must be a gap the bogie can be at: above 0 (the rail) and at most gap.resting_m = {resting} m (on its skids)"
+                ),
+            );
+            let [lo, hi] = params.sensors.lateral_sensor.range_m;
+            c.require(
+                lateral_m.is_finite() && (lo..=hi).contains(&lateral_m),
+                "initial.lateral_m",
+                lateral_m,
+                &format!("must be inside the lateral lasers' range {lo} .. {hi} m"),
+            );
+        }
+        c.finish()
+    }
+}
+
 /// The CSV header: unit-suffixed names.
 pub fn csv_header() -> String {
     let mut cols: Vec<String> = [
@@ -171,6 +204,12 @@ pub fn run_open_loop(
         if k % every == 0 {
             write_row(out, &plant)?;
             rows += 1;
+            if !plant.truth().magnets.iter().all(|m| m.gap_m.is_finite()) {
+                return Err(std::io::Error::other(format!(
+                    "the simulation diverged at {:.6} s (a gap is not finite)",
+                    plant.truth().time_s
+                )));
+            }
         }
         if k < periods {
             plant.advance();

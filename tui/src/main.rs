@@ -39,7 +39,7 @@ enum Command {
     Replay {
         file: PathBuf,
         /// Start at this time into the run (s).
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = maglev_calibration::cli::non_negative_seconds)]
         at: f64,
     },
 }
@@ -99,10 +99,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let (app, driver) = match prepare(&cli) {
         Ok(x) => x,
-        Err(e) => {
-            eprintln!("maglev-tui: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return maglev_calibration::cli::refused("maglev-tui", e),
     };
     let mut terminal = ratatui::init();
     let result = console::run(&mut terminal, app, driver);
@@ -110,8 +107,8 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("maglev-tui: {e}");
-            ExitCode::FAILURE
+            eprintln!("maglev-tui: the terminal: {e}");
+            ExitCode::from(maglev_calibration::cli::FAILED)
         }
     }
 }

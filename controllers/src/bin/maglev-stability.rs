@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
+use maglev_calibration::cli::{outcome, refused};
 use maglev_calibration::BogieParams;
 use maglev_controllers::analysis::{
     closed_loop, flux_loop_margins, pole_set_distance, sensor_delay_samples, SUSPENSION_BAND_HZ,
@@ -23,8 +24,8 @@ struct Args {
     /// The bogie's parameter file (default: the shipped odu-bogie.toml).
     #[arg(long)]
     params: Option<PathBuf>,
-    /// Operating gap (mm).
-    #[arg(long, default_value_t = 10.0)]
+    /// Operating gap (mm), inside the parameter file's safe band.
+    #[arg(long, default_value_t = 10.0, value_parser = maglev_calibration::cli::finite)]
     gap_mm: f64,
     /// Sensor delay in samples (default: the anti-alias filter's group delay).
     #[arg(long)]
@@ -42,11 +43,18 @@ fn main() -> ExitCode {
     };
     let params = match params {
         Ok(p) => p,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::FAILURE;
-        }
+        Err(e) => return refused("maglev-stability", e),
     };
+    let (lo, hi) = (params.gap.min_safe_m * 1e3, params.gap.max_safe_m * 1e3);
+    if !(lo..=hi).contains(&args.gap_mm) {
+        return refused(
+            "maglev-stability",
+            format!(
+                "--gap-mm {} is outside the parameter file's safe band, gap.min_safe_m .. gap.max_safe_m = {lo} .. {hi} mm",
+                args.gap_mm
+            ),
+        );
+    }
     let delay = args.delay.unwrap_or_else(|| sensor_delay_samples(&params));
     let names: Vec<String> = if args.gains.is_empty() {
         CONFIGURATIONS.iter().map(|s| s.to_string()).collect()
@@ -67,18 +75,12 @@ fn main() -> ExitCode {
         };
         let gains = match GainFile::load(&path, &params) {
             Ok(g) => g.value,
-            Err(e) => {
-                eprintln!("error: {e}");
-                return ExitCode::FAILURE;
-            }
+            Err(e) => return refused("maglev-stability", e),
         };
         let gap_m = args.gap_mm * 1e-3;
         let cl = match closed_loop(&params, &gains, gap_m, delay) {
             Ok(c) => c,
-            Err(e) => {
-                eprintln!("error: {}: {e}", path.display());
-                return ExitCode::FAILURE;
-            }
+            Err(e) => return refused("maglev-stability", format!("{}: {e}", path.display())),
         };
         let stable = cl.spectral_radius() < 1.0;
         all_stable &= stable;
@@ -142,9 +144,5 @@ fn main() -> ExitCode {
         }
         println!("   suspension pole spread vs {:.0} mm (rad/s, poles below {SUSPENSION_BAND_HZ} Hz):{line} worst {worst:.1}", args.gap_mm);
     }
-    if all_stable {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::FAILURE
-    }
+    outcome(all_stable)
 }

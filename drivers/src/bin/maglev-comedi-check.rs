@@ -10,11 +10,16 @@
 //!     sawtooth, N ticks with a loopback check each tick; ends with a
 //!     `MAGLEV-COMEDI PASS` or `MAGLEV-COMEDI FAIL` line.
 //! ```
+//!
+//! Arguments by clap; exit codes as every binary's (README.md): 0 passed,
+//! 1 a check failed, 2 an argument or the map refused.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
+use clap::{Parser, Subcommand};
+use maglev_calibration::cli::{finite, outcome, refused};
 use maglev_calibration::BogieParams;
 use maglev_drivers::channel_map::lab_channel_map_path;
 use maglev_drivers::comedi::{
@@ -26,63 +31,59 @@ use maglev_drivers::{ChannelMap, Daq, InputScan, MapMode, SensorModels, MAGNETS}
 const BOGIE: &str = include_str!("../../../calibration/bogie/odu-bogie.toml");
 const LAB_MAP: &str = include_str!("../../../calibration/channels/lab-ni-pcimio.toml");
 
+#[derive(Parser)]
+#[command(
+    name = "maglev-comedi-check",
+    about = "The comedi backend's own checks, outside the daemon"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// What `maglevd hw-check` prints; exit 1 unless it passes.
+    HwCheck {
+        #[command(flatten)]
+        args: Args,
+    },
+    /// The VM acceptance test against comedi_test boards (drivers/vm/).
+    VmSelftest {
+        #[command(flatten)]
+        args: Args,
+    },
+}
+
+#[derive(clap::Args)]
 struct Args {
-    cmd: String,
+    /// A bench map (no bogie lines needed).
+    #[arg(long)]
     bench: bool,
-    ticks: usize,
+    /// Ticks of I/O to time.
+    #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u32).range(1..=100_000_000))]
+    ticks: u32,
+    /// The control period (us).
+    #[arg(long, default_value_t = 100.0, value_parser = period_us)]
     period_us: f64,
+    /// The channel map (default: the lab's).
     map: Option<PathBuf>,
 }
 
-fn parse() -> Result<Args, String> {
-    let mut it = std::env::args().skip(1);
-    let cmd = it.next().ok_or(
-        "usage: maglev-comedi-check hw-check|vm-selftest [--bench] [--ticks N] [--period-us P] MAP",
-    )?;
-    let mut a = Args {
-        cmd,
-        bench: false,
-        ticks: 10_000,
-        period_us: 100.0,
-        map: None,
-    };
-    while let Some(x) = it.next() {
-        match x.as_str() {
-            "--bench" => a.bench = true,
-            "--ticks" => {
-                a.ticks = it
-                    .next()
-                    .and_then(|v| v.parse().ok())
-                    .ok_or("--ticks needs a number")?
-            }
-            "--period-us" => {
-                a.period_us = it
-                    .next()
-                    .and_then(|v| v.parse().ok())
-                    .ok_or("--period-us needs a number")?
-            }
-            _ if a.map.is_none() && !x.starts_with('-') => a.map = Some(x.into()),
-            _ => return Err(format!("unknown argument `{x}`")),
-        }
+/// A control period in microseconds: finite, 10 us to 1 s.
+fn period_us(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if (10.0..=1e6).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} us is not a control period: 10 to 1000000 us"))
     }
-    Ok(a)
 }
 
 fn main() -> ExitCode {
-    let args = match parse() {
-        Ok(a) => a,
-        Err(e) => {
-            eprintln!("{e}");
-            return ExitCode::from(2);
-        }
-    };
-    match args.cmd.as_str() {
-        "hw-check" => run_hw_check(&args),
-        "vm-selftest" => vm_selftest(&args),
-        other => {
-            eprintln!("unknown command `{other}`: expected hw-check or vm-selftest");
-            ExitCode::from(2)
-        }
+    match Cli::parse().command {
+        Cmd::HwCheck { args } => run_hw_check(&args),
+        Cmd::VmSelftest { args } => vm_selftest(&args),
     }
 }
 
@@ -101,30 +102,20 @@ fn run_hw_check(a: &Args) -> ExitCode {
     let path = a.map.clone().unwrap_or_else(lab_channel_map_path);
     let map = match load_map(&path, mode) {
         Ok(m) => m,
-        Err(e) => {
-            eprintln!("{e}");
-            return ExitCode::FAILURE;
-        }
+        Err(e) => return refused("maglev-comedi-check", e),
     };
     let opts = HwCheckOptions {
         mode,
-        ticks: a.ticks,
+        ticks: a.ticks as usize,
         period_s: a.period_us * 1e-6,
         ..HwCheckOptions::default()
     };
     match hw_check(&map, opts) {
         Ok(r) => {
             println!("{r}");
-            if r.passed() {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::FAILURE
-            }
+            outcome(r.passed())
         }
-        Err(e) => {
-            eprintln!("{e}");
-            ExitCode::FAILURE
-        }
+        Err(e) => refused("maglev-comedi-check", e),
     }
 }
 
@@ -241,7 +232,7 @@ fn selftest(a: &Args, c: &mut Checks) -> Result<RoundTrip, String> {
     }
 
     // 5. The tick: N ticks with a loopback check each tick.
-    tick_loop(&map, a.ticks, c)
+    tick_loop(&map, a.ticks as usize, c)
 }
 
 fn insn(dev: &Device, kind: u32, sub: u32, chan: u32, data: &mut u32) -> i32 {

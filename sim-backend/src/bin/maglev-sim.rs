@@ -16,6 +16,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
+use maglev_calibration::cli::{finite, positive_seconds, refused};
 use maglev_calibration::params::default_params_path;
 use maglev_calibration::BogieParams;
 use maglev_sim::remote::{serve, Bench, BenchConfig, ServeOptions};
@@ -67,7 +68,7 @@ enum Command {
         #[arg(long, default_value = "-")]
         report: PathBuf,
         /// Seconds between two periodic status lines.
-        #[arg(long, default_value_t = 0.02)]
+        #[arg(long, default_value_t = 0.02, value_parser = positive_seconds)]
         report_interval_s: f64,
         /// The bogie's parameter file.
         #[arg(long, default_value_os_t = default_params_path())]
@@ -79,14 +80,14 @@ enum Command {
         #[arg(long, value_enum, default_value = "centred")]
         stagger: Layout,
         /// Control periods per second (the client's loop rate).
-        #[arg(long, default_value_t = 10_000.0)]
+        #[arg(long, default_value_t = 10_000.0, value_parser = finite)]
         rate_hz: f64,
         /// The sensors' noise seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// The amplifiers disable themselves when the heartbeat output has
         /// not toggled for this long (s).
-        #[arg(long, default_value_t = 0.005)]
+        #[arg(long, default_value_t = 0.005, value_parser = positive_seconds)]
         watchdog_s: f64,
         /// Give the sensors curves of their own (gain, offset, bow), drawn from this seed.
         #[arg(long)]
@@ -101,25 +102,43 @@ enum Command {
     },
 }
 
+/// Why `maglev-sim` stopped (the exit codes of README.md, "Exit codes").
+enum Stop {
+    /// An argument or a file refused: nothing ran (2).
+    Refused(String),
+    /// It ran and failed (1).
+    Failed(String),
+}
+
+impl From<String> for Stop {
+    fn from(e: String) -> Self {
+        Self::Refused(e)
+    }
+}
+
 fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(message) => {
+        Err(Stop::Refused(message)) => refused("maglev-sim", message),
+        Err(Stop::Failed(message)) => {
             eprintln!("maglev-sim: {message}");
-            ExitCode::FAILURE
+            ExitCode::from(maglev_calibration::cli::FAILED)
         }
     }
 }
 
-fn run(cli: Cli) -> Result<(), String> {
+fn run(cli: Cli) -> Result<(), Stop> {
     match cli.command {
         Command::OpenLoop {
-            scenario,
+            scenario: path,
             out,
             params,
         } => {
             let params = BogieParams::load(&params).map_err(|e| e.to_string())?.value;
-            let scenario = Scenario::load(&scenario).map_err(|e| e.to_string())?;
+            let scenario = Scenario::load(&path).map_err(|e| e.to_string())?;
+            scenario
+                .check_against(&path, &params)
+                .map_err(|e| e.to_string())?;
             let mut sink: Box<dyn Write> = if out.as_os_str() == "-" {
                 Box::new(BufWriter::new(std::io::stdout().lock()))
             } else {
@@ -128,9 +147,9 @@ fn run(cli: Cli) -> Result<(), String> {
                 Box::new(BufWriter::new(file))
             };
             let rows = run_open_loop(&params, &scenario, &mut sink)
-                .map_err(|e| format!("{}: {e}", out.display()))?;
+                .map_err(|e| Stop::Failed(format!("{}: {e}", out.display())))?;
             sink.flush()
-                .map_err(|e| format!("{}: {e}", out.display()))?;
+                .map_err(|e| Stop::Failed(format!("{}: {e}", out.display())))?;
             if out.as_os_str() != "-" {
                 eprintln!("maglev-sim: wrote {rows} rows to {}", out.display());
             }
@@ -150,11 +169,6 @@ fn run(cli: Cli) -> Result<(), String> {
             faults,
             sched_fifo,
         } => {
-            if !(report_interval_s.is_finite() && report_interval_s > 0.0) {
-                return Err(format!(
-                    "--report-interval-s {report_interval_s} is not a positive time in seconds"
-                ));
-            }
             let bench = Bench::load(&BenchConfig {
                 params,
                 channel_map,
@@ -182,7 +196,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 report_interval: Duration::from_secs_f64(report_interval_s),
                 sched_fifo_priority: sched_fifo,
             };
-            serve(bench, &opts, &mut sink, &stop)
+            serve(bench, &opts, &mut sink, &stop).map_err(Stop::Refused)
         }
     }
 }
