@@ -580,27 +580,104 @@ fn tcp_needs_the_token_on_its_first_line() {
     assert_eq!(out.status.code(), Some(2), "{out:?}");
 }
 
+/// 10,000 request lines, near misses of the protocol and arbitrary bytes
+/// (every request name, with and without its arguments, wrong types,
+/// repeated keys, long lines), against the live server on one connection:
+/// each gets exactly one reply, in order (a `status` sentinel after each
+/// proves no second reply and no silence), and the server keeps answering.
 #[test]
-fn arbitrary_lines_get_error_replies_from_the_live_server() {
+fn every_request_line_gets_exactly_one_reply_from_the_live_server() {
     use proptest::prelude::*;
     use proptest::test_runner::{Config, TestRunner};
     let server = Server::start(&["--lockstep"]);
     let c = std::cell::RefCell::new(server.client());
     let mut runner = TestRunner::new(Config {
-        cases: 300,
+        cases: 10_000,
+        failure_persistence: None,
         ..Config::default()
     });
-    let line = prop::collection::vec(
+    let names = prop::sample::select(vec![
+        "status",
+        "procedures",
+        "take_control",
+        "release_control",
+        "start",
+        "abort",
+        "estop",
+        "acknowledge",
+        "subscribe_telemetry",
+        "unsubscribe_telemetry",
+        "auth",
+        "set_gap",
+        "fly",
+        "",
+    ]);
+    let values = prop::sample::select(vec![
+        "1",
+        "0",
+        "-1",
+        "1e999",
+        "null",
+        "true",
+        "\"x\"",
+        "[]",
+        "{}",
+        "0.0105",
+        "1000",
+        "\"six-nonexistent\"",
+        "7",
+        "\"\\u0000\"",
+    ]);
+    let keys = prop::sample::select(vec![
+        "v",
+        "req",
+        "id",
+        "procedure",
+        "rate_hz",
+        "events",
+        "gap_m",
+        "magnet",
+        "token",
+    ]);
+    let shaped = (names, prop::collection::vec((keys, values), 0..4)).prop_map(|(name, kv)| {
+        let mut line = format!("{{\"v\":1,\"req\":\"{name}\"");
+        for (k, v) in kv {
+            line += &format!(",\"{k}\":{v}");
+        }
+        line + "}"
+    });
+    let bytes = prop::collection::vec(
         any::<u8>().prop_filter("no newline", |b| *b != b'\n'),
-        1..400,
+        1..300,
     )
-    .prop_filter("not blank", |v| !v.iter().all(u8::is_ascii_whitespace));
+    .prop_map(|v| String::from_utf8_lossy(&v).into_owned());
+    let long = Just("x".repeat(70 * 1024));
+    let line = prop_oneof![8 => shaped, 4 => bytes, 1 => long]
+        .prop_filter("not blank", |l| !l.trim().is_empty());
+    let count = std::cell::Cell::new(0u64);
     runner
-        .run(&line, |mut bytes| {
-            bytes.push(b'\n');
-            let r = c.borrow_mut().send_raw(&bytes);
-            prop_assert_eq!(&r["ok"], &json!(false));
-            prop_assert!(r["error"].is_string());
+        .run(&line, |l| {
+            count.set(count.get() + 1);
+            let n = count.get();
+            let mut c = c.borrow_mut();
+            let sentinel = format!("{{\"v\":1,\"req\":\"status\",\"id\":\"sentinel-{n}\"}}\n");
+            c.out
+                .write_all(format!("{l}\n{sentinel}").as_bytes())
+                .unwrap();
+            let mut replies = 0;
+            loop {
+                let v = c.next().expect("the server answers");
+                if v.get("stream").is_some() {
+                    continue;
+                }
+                if v["id"] == json!(format!("sentinel-{n}")) {
+                    break;
+                }
+                prop_assert_eq!(&v["v"], &json!(1));
+                prop_assert!(v["ok"].is_boolean(), "{}", v);
+                replies += 1;
+            }
+            prop_assert_eq!(replies, 1, "line {:?}", l);
             Ok(())
         })
         .unwrap();
