@@ -63,6 +63,61 @@ pub fn finite(s: &str) -> Result<f64, String> {
     }
 }
 
+/// Every binary's arguments fuzzed alike (feature `testing`, for the
+/// binaries' own tests): 10,000 command lines of the binary's own words and
+/// what a careless or hostile hand types, none of which may panic its
+/// parser or the checks the test makes of what parses.
+#[cfg(feature = "testing")]
+pub mod fuzz {
+    use proptest::prelude::*;
+    use proptest::test_runner::{Config, TestRunner};
+
+    /// Arguments that are not what anyone meant.
+    pub const CARELESS: &[&str] = &[
+        "NaN",
+        "nan",
+        "inf",
+        "-inf",
+        "-1",
+        "--",
+        "-",
+        "0",
+        "1e999",
+        "0.5",
+        "30",
+        "x",
+        "",
+        "/",
+        "/dev/null",
+        "--help",
+        "-h",
+        "--version",
+    ];
+
+    /// Runs `check` on 10,000 argument vectors (the program's name first)
+    /// drawn from `words`, [`CARELESS`] and arbitrary strings; a panic in
+    /// it (an `assert!` on a parsed value) fails the test with the vector.
+    pub fn arguments(program: &str, words: &'static [&'static str], check: impl Fn(Vec<String>)) {
+        let word = prop_oneof![
+            4 => prop::sample::select(words).prop_map(String::from),
+            2 => prop::sample::select(CARELESS).prop_map(String::from),
+            1 => "\\PC{0,12}",
+        ];
+        let argv = prop::collection::vec(word, 0..8);
+        let mut runner = TestRunner::new(Config {
+            cases: 10_000,
+            failure_persistence: None,
+            ..Config::default()
+        });
+        runner
+            .run(&argv, |args| {
+                check(std::iter::once(program.to_string()).chain(args).collect());
+                Ok(())
+            })
+            .unwrap();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -398,89 +398,57 @@ fn refused(e: impl std::fmt::Display) -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proptest::prelude::*;
 
-    /// The words of this command line, and what a careless or hostile hand types.
-    const WORDS: &[&str] = &[
-        "run",
-        "check",
-        "procedures",
-        "hw-check",
-        "calibrate",
-        "serve",
-        "ctl",
-        "log",
-        "recover",
-        "six-decentralized",
-        "--backend",
-        "sim",
-        "comedi",
-        "sim-remote",
-        "--abort-after",
-        "--abort-after=NaN",
-        "--seed",
-        "--paced",
-        "--ticks",
-        "--timeout",
-        "--socket",
-        "--tcp",
-        "--token-file",
-        "--group",
-        "--out",
-        "--config",
-        "status",
-        "estop",
-        "zero-offsets",
-        "all",
-        "--sim-sensor-errors",
-        "--faults",
-        "--log-dir",
-        "--lockstep",
-        "NaN",
-        "nan",
-        "inf",
-        "-inf",
-        "-1",
-        "--",
-        "-",
-        "0",
-        "1e999",
-        "0.5",
-        "30",
-        "x",
-        "",
-        "/",
-        "/dev/null",
-        "--help",
-        "-h",
-        "--version",
-    ];
-
-    fn argv() -> impl Strategy<Value = Vec<String>> {
-        let word = prop_oneof![
-            4 => prop::sample::select(WORDS).prop_map(String::from),
-            1 => "\\PC{0,12}",
+    /// Any arguments: a clean refusal or values in range, never a panic.
+    #[test]
+    fn arbitrary_arguments_never_panic_and_what_parses_is_in_range() {
+        const WORDS: &[&str] = &[
+            "run",
+            "check",
+            "procedures",
+            "hw-check",
+            "calibrate",
+            "serve",
+            "ctl",
+            "log",
+            "recover",
+            "six-decentralized",
+            "--backend",
+            "sim",
+            "comedi",
+            "sim-remote",
+            "--abort-after",
+            "--abort-after=NaN",
+            "--seed",
+            "--paced",
+            "--ticks",
+            "--timeout",
+            "--socket",
+            "--tcp",
+            "--token-file",
+            "--group",
+            "--out",
+            "--config",
+            "status",
+            "estop",
+            "zero-offsets",
+            "all",
+            "--sim-sensor-errors",
+            "--faults",
+            "--log-dir",
+            "--lockstep",
         ];
-        prop::collection::vec(word, 0..8)
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(10_000))]
-
-        /// Any arguments: a clean refusal or values in range, never a panic.
-        #[test]
-        fn arbitrary_arguments_never_panic_and_what_parses_is_in_range(args in argv()) {
-            let parsed = Cli::try_parse_from(std::iter::once("maglevd".to_string()).chain(args));
-            if let Ok(cli) = parsed {
+        maglev_calibration::cli::fuzz::arguments("maglevd", WORDS, |args| {
+            if let Ok(cli) = Cli::try_parse_from(args) {
                 match cli.command {
                     Cmd::Run { abort_after, .. } => {
-                        prop_assert!(abort_after.is_none_or(|s| s.is_finite() && s > 0.0));
+                        assert!(abort_after.is_none_or(|s| s.is_finite() && s > 0.0));
                     }
-                    Cmd::Ctl { timeout, .. } => prop_assert!(timeout.is_finite() && timeout > 0.0),
-                    Cmd::HwCheck { ticks, .. } => prop_assert!(ticks >= 1),
+                    Cmd::Ctl { timeout, .. } => assert!(timeout.is_finite() && timeout > 0.0),
+                    Cmd::HwCheck { ticks, .. } => assert!(ticks >= 1),
                     _ => {}
                 }
             }
-        }
+        });
     }
 }

@@ -6,78 +6,34 @@
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::PathBuf;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 
-struct Server {
-    child: Child,
-    socket: PathBuf,
-    dir: tempfile::TempDir,
+mod common;
+
+use common::Server;
+
+/// A server on the shipped config with overruns tolerated (a shared test
+/// machine is no real-time host).
+fn start(extra: &[&str]) -> Server {
+    Server::start_with(
+        &[(
+            "max_consecutive_overruns = 10",
+            "max_consecutive_overruns = 1000000000",
+        )],
+        extra,
+    )
 }
 
-impl Server {
-    fn start(extra: &[&str]) -> Server {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("maglevd.toml");
-        let calibration = Path::new(env!("CARGO_MANIFEST_DIR")).join("../calibration");
-        let config = std::fs::read_to_string(&shipped)
-            .expect("shipped config")
-            .replace("\"../calibration", &format!("\"{}", calibration.display()))
-            .replace(
-                "max_consecutive_overruns = 10",
-                "max_consecutive_overruns = 1000000000",
-            );
-        let config_path = dir.path().join("maglevd.toml");
-        std::fs::write(&config_path, config).expect("config");
-        let socket = dir.path().join("run").join("maglevd.sock");
-        let child = Command::new(env!("CARGO_BIN_EXE_maglevd"))
-            .arg("serve")
-            .arg("--socket")
-            .arg(&socket)
-            .arg("--config")
-            .arg(&config_path)
-            .arg("--log-dir")
-            .arg(dir.path())
-            .args(extra)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("maglevd serve starts");
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while UnixStream::connect(&socket).is_err() {
-            assert!(Instant::now() < deadline, "the server never listened");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        Server { child, socket, dir }
-    }
-
-    fn client(&self) -> Client {
-        let s = UnixStream::connect(&self.socket).expect("connect");
-        s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
-        Client {
-            out: s.try_clone().unwrap(),
-            reader: BufReader::new(s),
-        }
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while Instant::now() < deadline {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+fn client(server: &Server) -> Client {
+    let s = UnixStream::connect(&server.socket).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    Client {
+        out: s.try_clone().unwrap(),
+        reader: BufReader::new(s),
     }
 }
 
@@ -175,12 +131,12 @@ fn assert_err(r: &Value, contains: &str) {
 
 #[test]
 fn status_round_trip_names_the_peer_and_the_socket_is_0660() {
-    let server = Server::start(&["--lockstep"]);
+    let server = start(&["--lockstep"]);
     let mode = std::os::unix::fs::PermissionsExt::mode(
         &std::fs::metadata(&server.socket).unwrap().permissions(),
     );
     assert_eq!(mode & 0o777, 0o660);
-    let mut c = server.client();
+    let mut c = client(&server);
     let r = c.req(json!({"v": 1, "req": "status", "id": "abc"}));
     assert_ok(&r);
     assert_eq!(r["id"], json!("abc"));
@@ -200,9 +156,9 @@ fn status_round_trip_names_the_peer_and_the_socket_is_0660() {
 
 #[test]
 fn observers_are_refused_and_control_is_exclusive() {
-    let server = Server::start(&["--lockstep"]);
-    let mut a = server.client();
-    let mut b = server.client();
+    let server = start(&["--lockstep"]);
+    let mut a = client(&server);
+    let mut b = client(&server);
     let start = json!({"v": 1, "req": "start", "procedure": "six-decentralized"});
     assert_err(&a.req(start.clone()), "observe");
     assert_err(&a.simple("abort"), "observe");
@@ -237,8 +193,8 @@ fn observers_are_refused_and_control_is_exclusive() {
 
 #[test]
 fn garbage_and_oversized_lines_get_errors_and_the_server_still_answers() {
-    let server = Server::start(&["--lockstep"]);
-    let mut c = server.client();
+    let server = start(&["--lockstep"]);
+    let mut c = client(&server);
     assert_err(&c.send_raw(b"garbage\n"), "malformed");
     assert_err(&c.send_raw(b"[1,2]\n"), "object");
     assert_err(&c.send_raw(b"{\"req\":\"status\"}\n"), "\"v\"");
@@ -252,19 +208,19 @@ fn garbage_and_oversized_lines_get_errors_and_the_server_still_answers() {
     assert_ok(&c.simple("status"));
     // A client that sends half a line and goes away does not stall the others.
     {
-        let mut half = server.client();
+        let mut half = client(&server);
         half.out.write_all(b"{\"v\":1,").unwrap();
     }
-    let mut d = server.client();
+    let mut d = client(&server);
     assert_ok(&d.simple("status"));
     assert_ok(&c.simple("status"));
 }
 
 #[test]
 fn estop_is_open_to_observers_and_latches_until_the_operator_acknowledges() {
-    let server = Server::start(&["--lockstep"]);
-    let mut op = server.client();
-    let mut obs = server.client();
+    let server = start(&["--lockstep"]);
+    let mut op = client(&server);
+    let mut obs = client(&server);
     assert_ok(&op.simple("take_control"));
     // The server starts latched: after a crash the bench may have tripped.
     let s = obs.simple("status");
@@ -291,9 +247,9 @@ fn estop_is_open_to_observers_and_latches_until_the_operator_acknowledges() {
 
 #[test]
 fn start_then_abort_lands_and_is_reported() {
-    let server = Server::start(&[]);
-    let mut op = server.client();
-    let mut obs = server.client();
+    let server = start(&[]);
+    let mut op = client(&server);
+    let mut obs = client(&server);
     op.operate();
     let r = op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"}));
     assert_ok(&r);
@@ -326,9 +282,9 @@ fn start_then_abort_lands_and_is_reported() {
 
 #[test]
 fn losing_the_operator_during_a_run_lands_the_bogie() {
-    let server = Server::start(&[]);
-    let mut op = server.client();
-    let mut obs = server.client();
+    let server = start(&[]);
+    let mut op = client(&server);
+    let mut obs = client(&server);
     op.operate();
     assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
     std::thread::sleep(Duration::from_millis(1000));
@@ -350,7 +306,7 @@ fn losing_the_operator_during_a_run_lands_the_bogie() {
 
 #[test]
 fn ctl_prints_one_reply_per_request_on_one_connection() {
-    let server = Server::start(&["--lockstep"]);
+    let server = start(&["--lockstep"]);
     let out = Command::new(env!("CARGO_BIN_EXE_maglevd"))
         .arg("ctl")
         .arg("--socket")
@@ -390,9 +346,9 @@ fn ctl_prints_one_reply_per_request_on_one_connection() {
 
 #[test]
 fn telemetry_during_a_lockstep_run_is_decimated_with_min_and_max() {
-    let server = Server::start(&["--lockstep"]);
-    let mut sub = server.client();
-    let mut op = server.client();
+    let server = start(&["--lockstep"]);
+    let mut sub = client(&server);
+    let mut op = client(&server);
     assert_err(
         &sub.req(json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": 5000})),
         "rate_hz",
@@ -455,10 +411,10 @@ fn telemetry_during_a_lockstep_run_is_decimated_with_min_and_max() {
 
 #[test]
 fn a_client_that_stops_reading_is_dropped_and_does_not_delay_another() {
-    let server = Server::start(&["--lockstep"]);
-    let mut stalled = server.client();
-    let mut reader = server.client();
-    let mut op = server.client();
+    let server = start(&["--lockstep"]);
+    let mut stalled = client(&server);
+    let mut reader = client(&server);
+    let mut op = client(&server);
     // The stalled client asks for twenty times the reader's lines. The
     // reader must drain its own as fast as a lockstep run makes them, on a
     // machine that runs the other tests beside it: at 50 Hz its queue holds
@@ -514,14 +470,14 @@ fn tcp_needs_the_token_on_its_first_line() {
     let token_dir = tempfile::tempdir().unwrap();
     let token_file = token_dir.path().join("token");
     std::fs::write(&token_file, "s3cret-token\n").unwrap();
-    let server = Server::start(&[
+    let server = start(&[
         "--lockstep",
         "--tcp",
         "0",
         "--token-file",
         token_file.to_str().unwrap(),
     ]);
-    let port = server.client().simple("status")["tcp_port"]
+    let port = client(&server).simple("status")["tcp_port"]
         .as_u64()
         .expect("a tcp port") as u16;
     let talk = |first: &str| -> (Vec<Value>, TcpStream) {
@@ -567,9 +523,7 @@ fn tcp_needs_the_token_on_its_first_line() {
     );
     // The Unix socket needs no auth.
     assert_err(
-        &server
-            .client()
-            .req(json!({"v": 1, "req": "auth", "token": "x"})),
+        &client(&server).req(json!({"v": 1, "req": "auth", "token": "x"})),
         "Unix socket",
     );
     // --tcp without --token-file is refused at the command line.
@@ -589,29 +543,16 @@ fn tcp_needs_the_token_on_its_first_line() {
 fn every_request_line_gets_exactly_one_reply_from_the_live_server() {
     use proptest::prelude::*;
     use proptest::test_runner::{Config, TestRunner};
-    let server = Server::start(&["--lockstep"]);
-    let c = std::cell::RefCell::new(server.client());
+    let server = start(&["--lockstep"]);
+    let c = std::cell::RefCell::new(client(&server));
     let mut runner = TestRunner::new(Config {
         cases: 10_000,
         failure_persistence: None,
         ..Config::default()
     });
-    let names = prop::sample::select(vec![
-        "status",
-        "procedures",
-        "take_control",
-        "release_control",
-        "start",
-        "abort",
-        "estop",
-        "acknowledge",
-        "subscribe_telemetry",
-        "unsubscribe_telemetry",
-        "auth",
-        "set_gap",
-        "fly",
-        "",
-    ]);
+    let mut known = maglevd::api::protocol::REQUESTS.to_vec();
+    known.extend(["fly", ""]);
+    let names = prop::sample::select(known);
     let values = prop::sample::select(vec![
         "1",
         "0",
@@ -687,10 +628,10 @@ fn every_request_line_gets_exactly_one_reply_from_the_live_server() {
 #[test]
 fn set_gap_in_the_hold_moves_the_gap_and_out_of_range_or_observers_are_refused() {
     // Paced: the hold lasts 4 s of wall time, long enough to ask in it.
-    let server = Server::start(&[]);
-    let mut sub = server.client();
-    let mut op = server.client();
-    let mut obs = server.client();
+    let server = start(&[]);
+    let mut sub = client(&server);
+    let mut op = client(&server);
+    let mut obs = client(&server);
     let set = |g: f64| json!({"v": 1, "req": "set_gap", "gap_m": g});
     assert_err(&op.req(set(0.0105)), "observe");
     op.operate();
@@ -777,8 +718,8 @@ fn primary_group_name() -> String {
 #[test]
 fn a_configured_group_admits_its_members_to_control() {
     let group = primary_group_name();
-    let server = Server::start(&["--lockstep", "--group", &group]);
-    let mut c = server.client();
+    let server = start(&["--lockstep", "--group", &group]);
+    let mut c = client(&server);
     assert_eq!(c.simple("status")["you_may_control"], json!(true));
     assert_ok(&c.simple("take_control"));
     // A group without our uid refuses us, unless we are root (always admitted);
@@ -798,8 +739,8 @@ fn a_configured_group_admits_its_members_to_control() {
             }
         }
         if let Some(name) = other {
-            let server = Server::start(&["--lockstep", "--group", name]);
-            let mut c = server.client();
+            let server = start(&["--lockstep", "--group", name]);
+            let mut c = client(&server);
             let r = c.simple("take_control");
             if r["ok"] == json!(false) {
                 assert_err(&r, name);
@@ -831,60 +772,65 @@ fn an_unknown_group_makes_serve_exit_with_one_sentence() {
 
 #[test]
 fn the_last_telemetry_window_shows_the_latched_estop_to_every_subscriber() {
-    let server = Server::start(&["--lockstep"]);
-    let mut fast = server.client();
-    let mut slow = server.client();
-    let mut op = server.client();
-    for (c, rate) in [(&mut fast, 1000), (&mut slow, 7)] {
-        let r = c.req(json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": rate}));
-        assert_ok(&r);
-        // The latch comes first, as it stands.
-        let l = c.next().unwrap();
-        assert_eq!(l["stream"], json!("latch"), "{l}");
-        assert_eq!(l["latched_by"], json!("boot"), "{l}");
-    }
+    let server = start(&["--lockstep"]);
+    let mut op = client(&server);
+    let (lift_tx, lift_rx) = std::sync::mpsc::channel();
+    // Each subscriber read on its own thread, as fast as the run makes lines.
+    let readers: Vec<_> = [1000u32, 7]
+        .into_iter()
+        .map(|rate| {
+            let mut c = client(&server);
+            let r = c.req(json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": rate}));
+            assert_ok(&r);
+            // The latch comes first, as it stands.
+            let l = c.next().unwrap();
+            assert_eq!(l["stream"], json!("latch"), "{l}");
+            assert_eq!(l["latched_by"], json!("boot"), "{l}");
+            let lift = lift_tx.clone();
+            std::thread::spawn(move || {
+                let (mut last, mut latch) = (None, None);
+                loop {
+                    let v = c.next().expect("the stream");
+                    match v["stream"].as_str() {
+                        Some("telemetry") => {
+                            if v["stage"] == json!("lift") {
+                                let _ = lift.send(());
+                            }
+                            last = Some(v);
+                        }
+                        Some("latch") => latch = Some(v),
+                        Some("event") if v["event"] == json!("finished") => break,
+                        _ => {}
+                    }
+                }
+                (rate, last.expect("windows"), latch.expect("the latch line"))
+            })
+        })
+        .collect();
     op.operate();
     assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
-    // The e-stop once the fast subscriber sees the lift.
-    loop {
-        let w = fast.next().expect("telemetry");
-        if w["stream"] == json!("telemetry") && w["stage"] == json!("lift") {
-            break;
-        }
-    }
+    lift_rx.recv().expect("a subscriber saw the lift");
     assert_ok(&op.simple("estop"));
     let last_run = wait_for_run_end(&mut op);
     let ticks = last_run["ticks"].as_u64().expect("ticks");
-    for (name, c) in [("1000 Hz", &mut fast), ("7 Hz", &mut slow)] {
-        let mut last = None;
-        let mut latch = None;
-        loop {
-            let v = c.next().expect("the stream");
-            match v["stream"].as_str() {
-                Some("telemetry") => last = Some(v),
-                Some("latch") => latch = Some(v),
-                Some("event") if v["event"] == json!("finished") => break,
-                _ => {}
-            }
-        }
-        let last = last.expect("windows");
+    for r in readers {
+        let (rate, last, latch) = r.join().expect("a subscriber");
         let end = last["tick"].as_u64().unwrap() + last["ticks"].as_u64().unwrap() - 1;
         println!(
-            "{name}: last window ticks {}..={end} of {ticks}, first fault {}",
+            "{rate} Hz: last window ticks {}..={end} of {ticks}, first fault {}",
             last["tick"], last["first_fault"]
         );
         assert_eq!(
             end + 1,
             ticks,
-            "{name}: the run's last ticks are in its last window: {last}"
+            "{rate} Hz: the run's last ticks are in its last window: {last}"
         );
         assert_eq!(
             last["first_fault"],
             json!("software_estop"),
-            "{name}: {last}"
+            "{rate} Hz: {last}"
         );
-        assert_eq!(last["amplifier_enable"], json!(false), "{name}: {last}");
-        let latch = latch.expect("the latch line");
-        assert_eq!(latch["latched_by"], json!("estop"), "{name}: {latch}");
+        assert_eq!(last["amplifier_enable"], json!(false), "{rate} Hz: {last}");
+        assert_eq!(latch["latched_by"], json!("estop"), "{rate} Hz: {latch}");
     }
 }

@@ -12,87 +12,27 @@ use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 
-struct Server {
-    child: Child,
-    socket: PathBuf,
-    _dir: tempfile::TempDir,
-}
+mod common;
 
-fn shipped_config(dir: &Path) -> PathBuf {
-    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let config = std::fs::read_to_string(manifest.join("maglevd.toml"))
-        .expect("shipped config")
-        .replace(
-            "\"../calibration",
-            &format!("\"{}", manifest.join("../calibration").display()),
-        );
-    let path = dir.join("maglevd.toml");
-    std::fs::write(&path, config).expect("config");
-    path
-}
+use common::{serve_command, shipped_config, wait_for_socket, Server};
 
-impl Server {
-    fn start(extra: &[&str]) -> Server {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let config = shipped_config(dir.path());
-        let socket = dir.path().join("maglevd.sock");
-        let child = Command::new(env!("CARGO_BIN_EXE_maglevd"))
-            .arg("serve")
-            .arg("--socket")
-            .arg(&socket)
-            .arg("--config")
-            .arg(&config)
-            .arg("--log-dir")
-            .arg(dir.path())
-            .arg("--lockstep")
-            .args(extra)
-            .env("RUST_LOG", "error")
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("maglevd serve starts");
-        wait_for(&socket);
-        Server {
-            child,
-            socket,
-            _dir: dir,
-        }
-    }
-
-    fn pid(&self) -> u32 {
-        self.child.id()
-    }
-}
-
-fn wait_for(socket: &Path) {
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while !socket.exists() {
-        assert!(Instant::now() < deadline, "the server never listened");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while Instant::now() < deadline {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+/// A lockstep server on the shipped config, quiet but for errors.
+fn start(extra: &[&str]) -> Server {
+    let mut args = vec!["--lockstep"];
+    args.extend_from_slice(extra);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = shipped_config(dir.path(), &[]);
+    let socket = dir.path().join("maglevd.sock");
+    let mut cmd = serve_command(&config, &socket, dir.path(), &args);
+    cmd.env("RUST_LOG", "error");
+    Server::spawn(cmd, socket, dir)
 }
 
 struct Client {
@@ -241,7 +181,7 @@ fn token_file(dir: &Path) -> PathBuf {
 fn a_new_clients_estop_latches_within_50_ms_with_hundreds_of_idle_and_slow_connections_open() {
     let tokens = tempfile::tempdir().unwrap();
     let token = token_file(tokens.path());
-    let server = Server::start(&["--tcp", "0", "--token-file", token.to_str().unwrap()]);
+    let server = start(&["--tcp", "0", "--token-file", token.to_str().unwrap()]);
     let mut op = Client::open(&server.socket);
     assert_eq!(op.req("take_control")["ok"], json!(true));
     let status = op.req("status");
@@ -326,7 +266,7 @@ fn a_new_clients_estop_latches_within_50_ms_with_hundreds_of_idle_and_slow_conne
 fn a_slow_pre_auth_tcp_client_is_closed_at_the_handshake_deadline_not_per_read() {
     let tokens = tempfile::tempdir().unwrap();
     let token = token_file(tokens.path());
-    let server = Server::start(&["--tcp", "0", "--token-file", token.to_str().unwrap()]);
+    let server = start(&["--tcp", "0", "--token-file", token.to_str().unwrap()]);
     let port = Client::open(&server.socket).req("status")["tcp_port"]
         .as_u64()
         .unwrap() as u16;
@@ -435,7 +375,7 @@ fn a_group_member_can_connect_and_control_and_a_non_member_cannot() {
         return;
     };
     let nobody = 65534;
-    let server = Server::start(&["--group", "nogroup"]);
+    let server = start(&["--group", "nogroup"]);
     // The socket's folder must let nobody through; the socket is root:nogroup 0660.
     let dir = server.socket.parent().unwrap();
     std::fs::set_permissions(dir, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
@@ -480,7 +420,7 @@ fn a_group_member_can_connect_and_control_and_a_non_member_cannot() {
         std::os::unix::fs::PermissionsExt::from_mode(0o777),
     )
     .unwrap();
-    let config = shipped_config(dir.path());
+    let config = shipped_config(dir.path(), &[]);
     let socket = dir.path().join("s.sock");
     use std::os::unix::process::CommandExt;
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_maglevd"));
@@ -507,13 +447,7 @@ fn a_group_member_can_connect_and_control_and_a_non_member_cannot() {
             Ok(())
         });
     }
-    let child = cmd.spawn().expect("serve as nobody");
-    let server = Server {
-        child,
-        socket: socket.clone(),
-        _dir: dir,
-    };
-    wait_for(&socket);
+    let server = Server::spawn(cmd, socket.clone(), dir);
     let out = ctl_as(&socket, nobody, group.gid, &[], &["status", "take_control"]);
     assert_eq!(out.status.code(), Some(1), "{out:?}");
     let r = replies(&out);
@@ -536,7 +470,7 @@ fn idle_clients_unfinished_lines_and_silent_connections_are_closed() {
     let dir = tempfile::tempdir().unwrap();
     let socket = dir.path().join("s.sock");
     let mut opts = maglevd::api::ServeOptions::new(socket.clone());
-    opts.config = Some(shipped_config(dir.path()));
+    opts.config = Some(shipped_config(dir.path(), &[]));
     opts.lockstep = true;
     opts.limits = maglevd::api::Limits {
         handshake: Duration::from_millis(800),
@@ -547,7 +481,7 @@ fn idle_clients_unfinished_lines_and_silent_connections_are_closed() {
     let stop = Arc::new(AtomicBool::new(false));
     let s = Arc::clone(&stop);
     let server = std::thread::spawn(move || maglevd::api::serve(opts, s));
-    wait_for(&socket);
+    wait_for_socket(&socket);
     let closes_with = |c: &mut Client, needle: &str| {
         let t0 = Instant::now();
         let v = c.line().expect("a last line");

@@ -116,58 +116,26 @@ fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proptest::prelude::*;
 
-    /// The words of this command line, and what a careless or hostile hand types.
-    const WORDS: &[&str] = &[
-        "replay",
-        "--at",
-        "--socket",
-        "--tcp",
-        "--token-file",
-        "--params",
-        "127.0.0.1:7878",
-        "log.mcap",
-        "NaN",
-        "nan",
-        "inf",
-        "-inf",
-        "-1",
-        "--",
-        "-",
-        "0",
-        "1e999",
-        "0.5",
-        "30",
-        "x",
-        "",
-        "/",
-        "/dev/null",
-        "--help",
-        "-h",
-        "--version",
-    ];
-
-    fn argv() -> impl Strategy<Value = Vec<String>> {
-        let word = prop_oneof![
-            4 => prop::sample::select(WORDS).prop_map(String::from),
-            1 => "\\PC{0,12}",
+    /// Any arguments: a clean refusal or values in range, never a panic.
+    #[test]
+    fn arbitrary_arguments_never_panic_and_what_parses_is_in_range() {
+        const WORDS: &[&str] = &[
+            "replay",
+            "--at",
+            "--socket",
+            "--tcp",
+            "--token-file",
+            "--params",
+            "127.0.0.1:7878",
+            "log.mcap",
         ];
-        prop::collection::vec(word, 0..8)
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(10_000))]
-
-        /// Any arguments: a clean refusal or values in range, never a panic.
-        #[test]
-        fn arbitrary_arguments_never_panic_and_what_parses_is_in_range(args in argv()) {
-            let parsed = Cli::try_parse_from(std::iter::once("maglev-tui".to_string()).chain(args));
-            if let Ok(cli) = parsed {
+        maglev_calibration::cli::fuzz::arguments("maglev-tui", WORDS, |args| {
+            if let Ok(cli) = Cli::try_parse_from(args) {
                 if let Some(Command::Replay { at, .. }) = cli.command {
-                    prop_assert!(at.is_finite() && at >= 0.0);
+                    assert!(at.is_finite() && at >= 0.0);
                 }
             }
-        }
+        });
     }
 }

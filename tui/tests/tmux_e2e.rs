@@ -131,6 +131,30 @@ fn wait_for_socket(p: &Path) {
     }
 }
 
+/// A server in a tempdir and a tmux server of its own named after the
+/// scenario, or `None` (said why) when tmux is missing outside CI.
+fn scene(name: &str) -> Option<(tempfile::TempDir, PathBuf, Guard)> {
+    if !tmux_installed() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "tmux is required under CI for the tui's end-to-end test"
+        );
+        println!("skipped: tmux is not installed (and CI is not set)");
+        return None;
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let socket: PathBuf = dir.path().join("s.sock");
+    let stop = Arc::new(AtomicBool::new(false));
+    let server = serve_at(&socket, dir.path(), &stop);
+    let guard = Guard {
+        tmux_socket: format!("maglev-tui-e2e-{}-{name}", std::process::id()),
+        stop,
+        server: Some(server),
+    };
+    wait_for_socket(&socket);
+    Some((dir, socket, guard))
+}
+
 /// The two scenarios run one after the other: the lift's paced run on one
 /// core would otherwise stand in for the operator's machine under load
 /// beside the other's timing (the whole suite runs one test binary at a time).
@@ -139,28 +163,9 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 #[test]
 fn the_operator_lifts_to_the_hold_and_the_estop_latches_in_the_interlock_panel() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    if !tmux_installed() {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "tmux is required under CI for the tui's end-to-end test"
-        );
-        println!("skipped: tmux is not installed (and CI is not set)");
+    let Some((_dir, socket, guard)) = scene("lift") else {
         return;
-    }
-    let dir = tempfile::tempdir().expect("tempdir");
-    let socket: PathBuf = dir.path().join("s.sock");
-    let stop = Arc::new(AtomicBool::new(false));
-    let mut opts = ServeOptions::new(socket.clone());
-    opts.config = Some(tolerant_config(dir.path()));
-    opts.log_dir = Some(dir.path().to_path_buf());
-    let s = Arc::clone(&stop);
-    let server = std::thread::spawn(move || serve(opts, s));
-    let guard = Guard {
-        tmux_socket: format!("maglev-tui-e2e-{}-lift", std::process::id()),
-        stop,
-        server: Some(server),
     };
-    wait_for_socket(&socket);
 
     let tui = format!(
         "{} --socket {}",
@@ -295,24 +300,10 @@ fn serve_at(socket: &Path, dir: &Path, stop: &Arc<AtomicBool>) -> JoinHandle<std
 #[test]
 fn under_hostile_load_space_latches_within_50_ms_and_the_console_reconnects_by_itself() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    if !tmux_installed() {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "tmux is required under CI for the tui's end-to-end test"
-        );
-        println!("skipped: tmux is not installed (and CI is not set)");
+    let Some((dir, socket, mut guard)) = scene("hostile") else {
         return;
-    }
-    let dir = tempfile::tempdir().expect("tempdir");
-    let socket: PathBuf = dir.path().join("s.sock");
-    let stop = Arc::new(AtomicBool::new(false));
-    let server = serve_at(&socket, dir.path(), &stop);
-    let mut guard = Guard {
-        tmux_socket: format!("maglev-tui-e2e-{}-hostile", std::process::id()),
-        stop: Arc::clone(&stop),
-        server: Some(server),
     };
-    wait_for_socket(&socket);
+    let stop = Arc::clone(&guard.stop);
     // Our operator, then every other admitted slot of our uid, taken and silent.
     let mut op = Client::open(&socket);
     assert_eq!(op.req("take_control")["ok"], serde_json::json!(true));

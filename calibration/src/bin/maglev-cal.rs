@@ -361,75 +361,49 @@ struct SensorCalibrationRecords {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proptest::prelude::*;
 
-    /// The words of this command line, and what a careless or hostile hand types.
-    const WORDS: &[&str] = &[
-        "fit",
-        "check",
-        "--kind",
-        "gap",
-        "hall",
-        "laser",
-        "current-monitor",
-        "--signal",
-        "gap_1",
-        "gap_9",
-        "--serial",
-        "EC-001",
-        "--method",
-        "--date",
-        "2024-02-29",
-        "2023-02-29",
-        "yesterday",
-        "--residual-max",
-        "--max-order",
-        "6",
-        "--params",
-        "--channel-map",
-        "sweep.csv",
-        "NaN",
-        "nan",
-        "inf",
-        "-inf",
-        "-1",
-        "--",
-        "-",
-        "0",
-        "1e999",
-        "0.5",
-        "30",
-        "x",
-        "",
-        "/",
-        "/dev/null",
-        "--help",
-        "-h",
-        "--version",
-    ];
-
-    fn argv() -> impl Strategy<Value = Vec<String>> {
-        let word = prop_oneof![
-            4 => prop::sample::select(WORDS).prop_map(String::from),
-            1 => "\\PC{0,12}",
+    /// Any arguments: a clean refusal or values in range, never a panic.
+    #[test]
+    fn arbitrary_arguments_never_panic_and_what_parses_is_in_range() {
+        const WORDS: &[&str] = &[
+            "fit",
+            "check",
+            "--kind",
+            "gap",
+            "hall",
+            "laser",
+            "current-monitor",
+            "--signal",
+            "gap_1",
+            "gap_9",
+            "--serial",
+            "EC-001",
+            "--method",
+            "--date",
+            "2024-02-29",
+            "2023-02-29",
+            "yesterday",
+            "--residual-max",
+            "--max-order",
+            "6",
+            "--params",
+            "--channel-map",
+            "sweep.csv",
         ];
-        prop::collection::vec(word, 0..8)
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(10_000))]
-
-        /// Any arguments: a clean refusal or values in range, never a panic.
-        #[test]
-        fn arbitrary_arguments_never_panic_and_what_parses_is_in_range(args in argv()) {
-            let parsed = Cli::try_parse_from(std::iter::once("maglev-cal".to_string()).chain(args));
-            if let Ok(cli) = parsed {
-                if let Cmd::Fit { date, residual_max, max_order, .. } = cli.command {
-                    prop_assert!(date.is_none_or(|d| is_iso_date(&d)));
-                    prop_assert!(residual_max.is_none_or(f64::is_finite));
-                    prop_assert!((1..=5).contains(&max_order));
+        maglev_calibration::cli::fuzz::arguments("maglev-cal", WORDS, |args| {
+            if let Ok(cli) = Cli::try_parse_from(args) {
+                if let Cmd::Fit {
+                    date,
+                    residual_max,
+                    max_order,
+                    ..
+                } = cli.command
+                {
+                    assert!(date.is_none_or(|d| is_iso_date(&d)));
+                    assert!(residual_max.is_none_or(f64::is_finite));
+                    assert!((1..=5).contains(&max_order));
                 }
             }
-        }
+        });
     }
 }

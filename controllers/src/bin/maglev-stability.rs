@@ -150,56 +150,24 @@ fn main() -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proptest::prelude::*;
 
-    /// The words of this command line, and what a careless or hostile hand types.
-    const WORDS: &[&str] = &[
-        "six-centralized",
-        "--params",
-        "--gap-mm",
-        "--delay",
-        "--all-poles",
-        "10",
-        "10000",
-        "gains.toml",
-        "NaN",
-        "nan",
-        "inf",
-        "-inf",
-        "-1",
-        "--",
-        "-",
-        "0",
-        "1e999",
-        "0.5",
-        "30",
-        "x",
-        "",
-        "/",
-        "/dev/null",
-        "--help",
-        "-h",
-        "--version",
-    ];
-
-    fn argv() -> impl Strategy<Value = Vec<String>> {
-        let word = prop_oneof![
-            4 => prop::sample::select(WORDS).prop_map(String::from),
-            1 => "\\PC{0,12}",
+    /// Any arguments: a clean refusal or values in range, never a panic.
+    #[test]
+    fn arbitrary_arguments_never_panic_and_what_parses_is_in_range() {
+        const WORDS: &[&str] = &[
+            "six-centralized",
+            "--params",
+            "--gap-mm",
+            "--delay",
+            "--all-poles",
+            "10",
+            "10000",
+            "gains.toml",
         ];
-        prop::collection::vec(word, 0..8)
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(10_000))]
-
-        /// Any arguments: a clean refusal or values in range, never a panic.
-        #[test]
-        fn arbitrary_arguments_never_panic_and_what_parses_is_in_range(args in argv()) {
-            let parsed = Args::try_parse_from(std::iter::once("maglev-stability".to_string()).chain(args));
-            if let Ok(cli) = parsed {
-                prop_assert!(cli.gap_mm.is_finite());
+        maglev_calibration::cli::fuzz::arguments("maglev-stability", WORDS, |args| {
+            if let Ok(cli) = Args::try_parse_from(args) {
+                assert!(cli.gap_mm.is_finite());
             }
-        }
+        });
     }
 }

@@ -194,7 +194,6 @@ async fn serve_on(
     let (session_tx, session_rx) = mpsc::channel(256);
     let session = Session::new(
         opts,
-        limits,
         group.clone(),
         Arc::clone(&estop),
         hub.clone(),

@@ -157,10 +157,8 @@ pub struct Session {
 }
 
 impl Session {
-    #[allow(clippy::too_many_arguments)]
     pub fn new(
         opts: ServeOptions,
-        limits: Limits,
         group: Option<Group>,
         estop: Arc<EStop>,
         hub: Hub,
@@ -168,8 +166,8 @@ impl Session {
         tcp_port: Option<u16>,
     ) -> Self {
         Self {
+            limits: opts.limits,
             opts,
-            limits,
             group,
             estop,
             hub,

@@ -504,58 +504,26 @@ fn tick_loop(map: &ChannelMap, ticks: usize, c: &mut Checks) -> Result<RoundTrip
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proptest::prelude::*;
 
-    /// The words of this command line, and what a careless or hostile hand types.
-    const WORDS: &[&str] = &[
-        "hw-check",
-        "vm-selftest",
-        "--bench",
-        "--ticks",
-        "--period-us",
-        "5",
-        "1e7",
-        "map.toml",
-        "NaN",
-        "nan",
-        "inf",
-        "-inf",
-        "-1",
-        "--",
-        "-",
-        "0",
-        "1e999",
-        "0.5",
-        "30",
-        "x",
-        "",
-        "/",
-        "/dev/null",
-        "--help",
-        "-h",
-        "--version",
-    ];
-
-    fn argv() -> impl Strategy<Value = Vec<String>> {
-        let word = prop_oneof![
-            4 => prop::sample::select(WORDS).prop_map(String::from),
-            1 => "\\PC{0,12}",
+    /// Any arguments: a clean refusal or values in range, never a panic.
+    #[test]
+    fn arbitrary_arguments_never_panic_and_what_parses_is_in_range() {
+        const WORDS: &[&str] = &[
+            "hw-check",
+            "vm-selftest",
+            "--bench",
+            "--ticks",
+            "--period-us",
+            "5",
+            "1e7",
+            "map.toml",
         ];
-        prop::collection::vec(word, 0..8)
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(10_000))]
-
-        /// Any arguments: a clean refusal or values in range, never a panic.
-        #[test]
-        fn arbitrary_arguments_never_panic_and_what_parses_is_in_range(args in argv()) {
-            let parsed = Cli::try_parse_from(std::iter::once("maglev-comedi-check".to_string()).chain(args));
-            if let Ok(cli) = parsed {
+        maglev_calibration::cli::fuzz::arguments("maglev-comedi-check", WORDS, |args| {
+            if let Ok(cli) = Cli::try_parse_from(args) {
                 let (Cmd::HwCheck { args } | Cmd::VmSelftest { args }) = cli.command;
-                prop_assert!(args.ticks >= 1);
-                prop_assert!((10.0..=1e6).contains(&args.period_us));
+                assert!(args.ticks >= 1);
+                assert!((10.0..=1e6).contains(&args.period_us));
             }
-        }
+        });
     }
 }

@@ -204,72 +204,46 @@ fn run(cli: Cli) -> Result<(), Stop> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proptest::prelude::*;
 
-    /// The words of this command line, and what a careless or hostile hand types.
-    const WORDS: &[&str] = &[
-        "open-loop",
-        "serve",
-        "--out",
-        "--params",
-        "--socket",
-        "--report",
-        "--report-interval-s",
-        "--channel-map",
-        "--stagger",
-        "centred",
-        "staggered",
-        "--rate-hz",
-        "--seed",
-        "--watchdog-s",
-        "--sim-sensor-errors",
-        "--faults",
-        "--sched-fifo",
-        "99",
-        "100",
-        "scenario.toml",
-        "NaN",
-        "nan",
-        "inf",
-        "-inf",
-        "-1",
-        "--",
-        "-",
-        "0",
-        "1e999",
-        "0.5",
-        "30",
-        "x",
-        "",
-        "/",
-        "/dev/null",
-        "--help",
-        "-h",
-        "--version",
-    ];
-
-    fn argv() -> impl Strategy<Value = Vec<String>> {
-        let word = prop_oneof![
-            4 => prop::sample::select(WORDS).prop_map(String::from),
-            1 => "\\PC{0,12}",
+    /// Any arguments: a clean refusal or values in range, never a panic.
+    #[test]
+    fn arbitrary_arguments_never_panic_and_what_parses_is_in_range() {
+        const WORDS: &[&str] = &[
+            "open-loop",
+            "serve",
+            "--out",
+            "--params",
+            "--socket",
+            "--report",
+            "--report-interval-s",
+            "--channel-map",
+            "--stagger",
+            "centred",
+            "staggered",
+            "--rate-hz",
+            "--seed",
+            "--watchdog-s",
+            "--sim-sensor-errors",
+            "--faults",
+            "--sched-fifo",
+            "99",
+            "100",
+            "scenario.toml",
         ];
-        prop::collection::vec(word, 0..8)
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig::with_cases(10_000))]
-
-        /// Any arguments: a clean refusal or values in range, never a panic.
-        #[test]
-        fn arbitrary_arguments_never_panic_and_what_parses_is_in_range(args in argv()) {
-            let parsed = Cli::try_parse_from(std::iter::once("maglev-sim".to_string()).chain(args));
-            if let Ok(cli) = parsed {
-                if let Command::Serve { report_interval_s, rate_hz, watchdog_s, .. } = cli.command {
-                    prop_assert!(report_interval_s.is_finite() && report_interval_s > 0.0);
-                    prop_assert!(rate_hz.is_finite());
-                    prop_assert!(watchdog_s.is_finite() && watchdog_s > 0.0);
+        maglev_calibration::cli::fuzz::arguments("maglev-sim", WORDS, |args| {
+            if let Ok(cli) = Cli::try_parse_from(args) {
+                if let Command::Serve {
+                    report_interval_s,
+                    rate_hz,
+                    watchdog_s,
+                    ..
+                } = cli.command
+                {
+                    assert!(report_interval_s.is_finite() && report_interval_s > 0.0);
+                    assert!(rate_hz.is_finite());
+                    assert!(watchdog_s.is_finite() && watchdog_s > 0.0);
                 }
             }
-        }
+        });
     }
 }
