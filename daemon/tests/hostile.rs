@@ -212,10 +212,12 @@ fn a_new_clients_estop_latches_within_50_ms_with_hundreds_of_idle_and_slow_conne
         worst.1
     );
     // The runtime's 2 workers and at most 2 blocking threads; one fd per
-    // admitted client (32) and per pending connection (64), and a few.
+    // admitted client (32) and per connection not yet admitted (at most
+    // twice the pending pool's 64: those evicted whose task has not yet
+    // closed them), and a few.
     assert!(worst.0 <= t0 + 2, "threads grew from {t0} to {}", worst.0);
     assert!(
-        worst.1 <= f0 + 32 + 64 + 4,
+        worst.1 <= f0 + 32 + 128 + 4,
         "fds grew from {f0} to {}",
         worst.1
     );

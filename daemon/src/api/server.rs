@@ -253,25 +253,37 @@ async fn accept(
             evict_rx,
         )
     };
+    // Connections not yet admitted and not yet closed: the pool's, and
+    // the ones evicted from it whose task has not yet run to close them.
+    // The evicted ones close at the next turn of their task, but a loaded
+    // machine may keep the runtime's threads from it for a while: beyond
+    // this, accepting waits for one to go (new ones wait in the backlog),
+    // so descriptors stay bounded whatever the load.
+    let most_alive = 2 * ctx.limits.max_pending;
+    let mut alive = 0usize;
     loop {
+        let room = alive < most_alive;
         tokio::select! {
             _ = &mut stopped => return,
             Some(id) = left_rx.recv() => {
                 pool.remove(id);
+                alive = alive.saturating_sub(1);
             }
-            r = unix.accept() => match r {
+            r = unix.accept(), if room => match r {
                 Ok((stream, _)) => {
                     let bucket = stream
                         .peer_cred()
                         .map_or(Bucket::Uid(u32::MAX), |c| Bucket::Uid(c.uid()));
                     let (ticket, evicted) = enter(&mut pool, bucket);
+                    alive += 1;
                     tokio::spawn(connection::unix(Arc::clone(ctx), stream, evicted, ticket));
                 }
                 Err(e) => back_off("accept", e).await,
             },
-            r = async { tcp.expect("guarded").accept().await }, if tcp.is_some() => match r {
+            r = async { tcp.expect("guarded").accept().await }, if room && tcp.is_some() => match r {
                 Ok((stream, addr)) => {
                     let (ticket, evicted) = enter(&mut pool, Bucket::Tcp);
+                    alive += 1;
                     tokio::spawn(connection::tcp(Arc::clone(ctx), stream, addr, evicted, ticket));
                 }
                 Err(e) => back_off("tcp accept", e).await,

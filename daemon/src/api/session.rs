@@ -395,12 +395,6 @@ impl Session {
                     None => Err("abort: no run in progress".into()),
                 }
             }
-            Request::EStop => {
-                // Connections trip the latch themselves; this is the
-                // same call for completeness (it is idempotent).
-                let stopped = self.estop.trip();
-                Ok(json!({"estop": true, "run_stopped": stopped}))
-            }
             Request::Acknowledge => {
                 self.require_control(peer, "acknowledge")?;
                 self.estop.acknowledge();
@@ -408,7 +402,10 @@ impl Session {
                 Ok(json!({"estop_latched": false}))
             }
             Request::SetGap { gap_m, magnet } => self.set_gap(peer, gap_m, magnet),
-            Request::SubscribeTelemetry { .. }
+            // The connection's own task handles these (the e-stop before
+            // anything else), and `handle` the ones that read files.
+            Request::EStop
+            | Request::SubscribeTelemetry { .. }
             | Request::UnsubscribeTelemetry
             | Request::Start { .. }
             | Request::Procedures => Err("internal: handled elsewhere".into()),

@@ -525,7 +525,14 @@ async fn run_hub(mut rx: mpsc::Receiver<HubMsg>, mut latch: watch::Receiver<Latc
                 }
                 Some(HubMsg::Run(tap, loop_rate_hz, stage)) => {
                     if let Some(mut old) = run.take() {
-                        while !st.drain(&mut old) {}
+                        // The old run's logger has let go of its tap (one
+                        // run at a time): what is left goes out now, a
+                        // bounded number of batches.
+                        for _ in 0..=TAP_SAMPLES / 4096 + 1 {
+                            if st.drain(&mut old) {
+                                break;
+                            }
+                        }
                     }
                     st.each(|sub| sub.run_started(loop_rate_hz));
                     run = Some(RunStream {
