@@ -138,30 +138,89 @@ impl RideRecorder {
     }
 }
 
-/// The log file, refusing to grow past its cap as a full disk would.
+/// The log file, refusing to grow past its cap as a full disk would. After
+/// its first failed write it refuses every later one: nothing is ever
+/// appended after a partial record, so what is on disk is whole records and
+/// at most one cut short ([`crate::logread::extent`] finds where), which
+/// [`seal_after_failure`] cuts back.
 struct LogFile {
     file: File,
     cap: Option<u64>,
     pos: u64,
+    failed: bool,
+}
+
+impl LogFile {
+    fn refuse(&mut self, e: std::io::Error) -> std::io::Error {
+        self.failed = true;
+        e
+    }
 }
 
 impl Write for LogFile {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.failed {
+            return Err(std::io::Error::other(
+                "an earlier write to the log failed: nothing more is written",
+            ));
+        }
         if let Some(cap) = self.cap {
             if self.pos + buf.len() as u64 > cap {
-                return Err(std::io::Error::other(format!(
+                return Err(self.refuse(std::io::Error::other(format!(
                     "the log would pass log.max_file_bytes ({cap} bytes)"
-                )));
+                ))));
             }
         }
-        let n = self.file.write(buf)?;
-        self.pos += n as u64;
-        Ok(n)
+        match self.file.write(buf) {
+            Ok(n) => {
+                self.pos += n as u64;
+                Ok(n)
+            }
+            Err(e) => Err(self.refuse(e)),
+        }
     }
 
     fn flush(&mut self) -> std::io::Result<()> {
+        if self.failed {
+            return Err(std::io::Error::other("an earlier write to the log failed"));
+        }
         self.file.flush()
     }
+}
+
+/// After a failed write (a full disk, an I/O error, the cap): the log cut
+/// back to its last whole record, and given the 50-byte end marker
+/// ([`crate::logread::end_marker`]) if there is room, so every reader, the
+/// official ones' included, reads it up to there (never past `cap`,
+/// `log.max_file_bytes`). What it did, for the report.
+fn seal_after_failure(path: &std::path::Path, cap: Option<u64>) -> String {
+    let sealed = (|| -> std::io::Result<String> {
+        let mut f = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)?;
+        let extent = crate::logread::extent(&mut f)?.map_err(std::io::Error::other)?;
+        f.set_len(extent.complete_bytes)?;
+        f.seek(SeekFrom::Start(extent.complete_bytes))?;
+        let marker = crate::logread::end_marker();
+        let room = cap.is_none_or(|c| extent.complete_bytes + marker.len() as u64 <= c);
+        let marked = if room {
+            f.write_all(&marker).and_then(|()| f.sync_all())
+        } else {
+            Err(std::io::Error::other("past log.max_file_bytes"))
+        };
+        if marked.is_err() {
+            f.set_len(extent.complete_bytes)?;
+        }
+        Ok(format!(
+            "the log was cut back to its last whole record ({} of {} bytes){}; `maglevd log recover` makes a finalized copy",
+            extent.complete_bytes,
+            extent.file_bytes,
+            if marked.is_ok() { " and given an end marker" } else { " (no room for an end marker)" }
+        ))
+    })();
+    sealed
+        .unwrap_or_else(|e| format!("the log could not be cut back to its last whole record: {e}"))
 }
 
 impl Seek for LogFile {
@@ -328,6 +387,9 @@ struct Channels {
 
 struct Log {
     writer: Writer<BufWriter<LogFile>>,
+    /// The same file, to sync it after each flush: a power loss loses at
+    /// most what came since (`log.flush_interval_s`).
+    sync: File,
     ch: Channels,
     seq: BTreeMap<u16, u32>,
     last_log_time: u64,
@@ -349,10 +411,14 @@ impl Log {
             .chunk_size(Some(setup.chunk_size_bytes))
             .profile("ros2")
             .library(format!("maglevd {}", env!("CARGO_PKG_VERSION")));
+        let sync = file
+            .try_clone()
+            .map_err(|e| format!("cannot open the log {} twice: {e}", setup.path.display()))?;
         let file = LogFile {
             file,
             cap: setup.max_file_bytes,
             pos: 0,
+            failed: false,
         };
         let mut writer = opts
             .create(BufWriter::with_capacity(1 << 20, file))
@@ -432,6 +498,7 @@ impl Log {
         writer.flush().map_err(e)?;
         Ok(Self {
             writer,
+            sync,
             ch: Channels {
                 sample,
                 stage,
@@ -634,6 +701,7 @@ pub fn spawn_tapped(
     let (tx, rx) = mpsc::channel::<Control>();
     let flush_interval = setup.flush_interval;
     let mut ride = setup.ride.map(RideRecorder::new);
+    let cap = setup.max_file_bytes;
     let failed = Arc::new(AtomicBool::new(false));
     let mut health = Health {
         failed: failed.clone(),
@@ -684,7 +752,11 @@ pub fn spawn_tapped(
                 }
                 if last_flush.elapsed() >= flush_interval {
                     if health.ok() {
-                        let r = log.writer.flush().map_err(|e| with_causes(&e));
+                        let r = log
+                            .writer
+                            .flush()
+                            .map_err(|e| with_causes(&e))
+                            .and_then(|()| log.sync.sync_data().map_err(|e| e.to_string()));
                         health.check(r, expected_tick.saturating_sub(1));
                     }
                     log.report.flushes += 1;
@@ -730,11 +802,11 @@ pub fn spawn_tapped(
             report.ride_quality = ride_quality;
             report.cpu_s = thread_cpu_s() - cpu0;
             report.wall_s = wall.elapsed().as_secs_f64();
+            drop(log.writer);
             if let Some((e, tick)) = health.error {
-                report.error = Some(e);
+                report.error = Some(format!("{e}; {}", seal_after_failure(&report.path, cap)));
                 report.failed_at_tick = Some(tick);
             }
-            drop(log.writer);
             report.bytes = std::fs::metadata(&report.path)
                 .map(|m| m.len())
                 .unwrap_or(0);
@@ -748,46 +820,34 @@ pub fn spawn_tapped(
     })
 }
 
-/// `YYYYMMDDTHHMMSS.mmmZ` for a time in ns since the Unix epoch (UTC).
+/// `t` (ns since the Unix epoch) as UTC, formatted by `time` (the
+/// calibration records' dates use the same crate); before the epoch or
+/// beyond `time`'s range, the epoch.
+fn utc(epoch_ns: u64, format: &[time::format_description::BorrowedFormatItem<'_>]) -> String {
+    let t = time::OffsetDateTime::from_unix_timestamp_nanos(i128::from(epoch_ns))
+        .unwrap_or(time::OffsetDateTime::UNIX_EPOCH);
+    t.format(format).unwrap_or_default()
+}
+
+/// `YYYYMMDDTHHMMSS.mmmZ` for a time in ns since the Unix epoch (UTC): a
+/// log's file name.
 pub fn utc_stamp(epoch_ns: u64) -> String {
-    let secs = epoch_ns / 1_000_000_000;
-    let ms = (epoch_ns / 1_000_000) % 1000;
-    let (y, mo, d) = civil_from_days((secs / 86_400) as i64);
-    let s = secs % 86_400;
-    format!(
-        "{y:04}{mo:02}{d:02}T{:02}{:02}{:02}.{ms:03}Z",
-        s / 3600,
-        (s / 60) % 60,
-        s % 60
+    utc(
+        epoch_ns,
+        time::macros::format_description!(
+            "[year][month][day]T[hour][minute][second].[subsecond digits:3]Z"
+        ),
     )
 }
 
-/// ISO 8601 for the metadata.
+/// ISO 8601 with nanoseconds, for the metadata.
 pub fn utc_iso(epoch_ns: u64) -> String {
-    let secs = epoch_ns / 1_000_000_000;
-    let (y, mo, d) = civil_from_days((secs / 86_400) as i64);
-    let s = secs % 86_400;
-    format!(
-        "{y:04}-{mo:02}-{d:02}T{:02}:{:02}:{:02}.{:09}Z",
-        s / 3600,
-        (s / 60) % 60,
-        s % 60,
-        epoch_ns % 1_000_000_000
+    utc(
+        epoch_ns,
+        time::macros::format_description!(
+            "[year]-[month]-[day]T[hour]:[minute]:[second].[subsecond digits:9]Z"
+        ),
     )
-}
-
-/// Howard Hinnant's days-to-civil algorithm.
-fn civil_from_days(z: i64) -> (i64, u32, u32) {
-    let z = z + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let y = yoe + era * 400;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
-    (if m <= 2 { y + 1 } else { y }, m, d)
 }
 
 /// Names the stage for a sample's `stage` byte.

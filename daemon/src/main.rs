@@ -6,6 +6,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
+use maglev_calibration::cli::{outcome, positive_seconds};
 use maglevd::{Backend, RunOptions};
 
 #[derive(Parser)]
@@ -40,7 +41,7 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Abort this many seconds into the run (a drill of the controlled landing).
-        #[arg(long)]
+        #[arg(long, value_parser = positive_seconds)]
         abort_after: Option<f64>,
         /// A sensor calibration file (calibration/README.md) for the volts -> SI models.
         #[arg(long)]
@@ -73,8 +74,8 @@ enum Cmd {
         #[arg(long)]
         config: Option<PathBuf>,
         /// Ticks of I/O to time.
-        #[arg(long, default_value_t = 10_000)]
-        ticks: usize,
+        #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u32).range(1..=100_000_000))]
+        ticks: u32,
     },
     /// Runs an in-situ calibration procedure with the bogie at rest on its
     /// skids (zero-offsets, resting-gap, amplifier, flux-cross-check, or all
@@ -137,6 +138,12 @@ enum Cmd {
         #[arg(long, value_name = "NAME")]
         group: Option<String>,
     },
+    /// Run logs: recover the readable part of one cut short (kill -9,
+    /// power loss, full disk).
+    Log {
+        #[command(subcommand)]
+        command: LogCmd,
+    },
     /// Sends requests to `maglevd serve` on one connection and prints each
     /// reply line; exits 0 if every reply is ok, 1 at the first refusal, 2
     /// when the server cannot be reached.
@@ -144,13 +151,59 @@ enum Cmd {
         #[arg(long)]
         socket: Option<PathBuf>,
         /// Seconds to wait for each reply.
-        #[arg(long, default_value_t = 30.0)]
+        #[arg(long, default_value_t = 30.0, value_parser = positive_seconds)]
         timeout: f64,
         /// JSON requests (`{"v":1,"req":"start","procedure":"six-decentralized"}`)
         /// or bare names of requests without arguments (`status`, `take_control`).
         #[arg(required = true)]
         requests: Vec<String>,
     },
+}
+
+#[derive(Subcommand)]
+enum LogCmd {
+    /// Writes a finalized copy (summary, indexes, statistics) of a log
+    /// with every whole record of FILE, up to its last complete chunk.
+    Recover {
+        file: PathBuf,
+        /// The copy (default: FILE's name with `.recovered.mcap`); refused if it exists.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+/// `maglevd log recover`: the copy, and one line saying what it holds.
+fn log_recover(file: &std::path::Path, out: Option<PathBuf>) -> ExitCode {
+    let out = out.unwrap_or_else(|| {
+        let stem = file
+            .file_stem()
+            .map_or_else(|| "log".into(), |s| s.to_string_lossy().into_owned());
+        file.with_file_name(format!("{stem}.recovered.mcap"))
+    });
+    match maglevd::logread::recover(file, &out) {
+        Ok(r) => {
+            let topics: Vec<String> = r.topics.iter().map(|(t, n)| format!("{t} {n}")).collect();
+            println!(
+                "{}: {} of {} bytes in whole records ({}); {} messages ({}){}; wrote {}",
+                file.display(),
+                r.extent.complete_bytes,
+                r.extent.file_bytes,
+                if r.extent.finalized {
+                    "it was finalized"
+                } else {
+                    "it was not finalized"
+                },
+                r.messages,
+                topics.join(", "),
+                r.stopped.map_or(String::new(), |s| format!(
+                    "; stopped at a damaged record: {s}"
+                )),
+                out.display()
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => refused(e),
+    }
 }
 
 fn main() -> ExitCode {
@@ -220,7 +273,7 @@ fn main() -> ExitCode {
             }
         }
         Cmd::HwCheck { config, ticks } => {
-            match maglevd::run::hw_check_report(config.as_deref(), ticks) {
+            match maglevd::run::hw_check_report(config.as_deref(), ticks as usize) {
                 Ok((text, passed)) => {
                     print!("{text}");
                     outcome(passed)
@@ -253,14 +306,12 @@ fn main() -> ExitCode {
                 tcp_port: tcp,
                 token_file,
                 group,
+                limits: maglevd::api::Limits::default(),
             };
             let path = opts.socket.clone();
             match maglevd::api::serve(opts, stop) {
                 Ok(()) => ExitCode::SUCCESS,
-                Err(e) => {
-                    eprintln!("maglevd: cannot serve on {}: {e}", path.display());
-                    ExitCode::from(2)
-                }
+                Err(e) => refused(format!("cannot serve on {}: {e}", path.display())),
             }
         }
         Cmd::Ctl {
@@ -269,7 +320,7 @@ fn main() -> ExitCode {
             requests,
         } => {
             let socket = socket.unwrap_or_else(maglevd::api::default_socket_path);
-            let timeout = std::time::Duration::from_secs_f64(timeout.clamp(0.001, 86_400.0));
+            let timeout = std::time::Duration::from_secs_f64(timeout.min(86_400.0));
             match maglevd::api::client::send(&socket, &requests, timeout, true) {
                 Ok(replies) => {
                     for r in &replies {
@@ -284,10 +335,7 @@ fn main() -> ExitCode {
                         });
                     outcome(all_ok)
                 }
-                Err(e) => {
-                    eprintln!("maglevd ctl: {e}");
-                    ExitCode::from(2)
-                }
+                Err(e) => maglev_calibration::cli::refused("maglevd ctl", e),
             }
         }
         Cmd::Calibrate {
@@ -329,6 +377,9 @@ fn main() -> ExitCode {
                 Err(e) => refused(e),
             }
         }
+        Cmd::Log {
+            command: LogCmd::Recover { file, out },
+        } => log_recover(&file, out),
         Cmd::Procedures { config } => match maglevd::procedures(config.as_deref()) {
             Ok(text) => {
                 print!("{text}");
@@ -339,17 +390,65 @@ fn main() -> ExitCode {
     }
 }
 
-/// 0 when what ran succeeded, 1 when it ran and failed.
-fn outcome(succeeded: bool) -> ExitCode {
-    if succeeded {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
-    }
-}
-
 /// 2: it could not start (the error names the file, field and value).
 fn refused(e: impl std::fmt::Display) -> ExitCode {
-    eprintln!("maglevd: {e}");
-    ExitCode::from(2)
+    maglev_calibration::cli::refused("maglevd", e)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Any arguments: a clean refusal or values in range, never a panic.
+    #[test]
+    fn arbitrary_arguments_never_panic_and_what_parses_is_in_range() {
+        const WORDS: &[&str] = &[
+            "run",
+            "check",
+            "procedures",
+            "hw-check",
+            "calibrate",
+            "serve",
+            "ctl",
+            "log",
+            "recover",
+            "six-decentralized",
+            "--backend",
+            "sim",
+            "comedi",
+            "sim-remote",
+            "--abort-after",
+            "--abort-after=NaN",
+            "--seed",
+            "--paced",
+            "--ticks",
+            "--timeout",
+            "--socket",
+            "--tcp",
+            "--token-file",
+            "--group",
+            "--out",
+            "--config",
+            "status",
+            "estop",
+            "zero-offsets",
+            "all",
+            "--sim-sensor-errors",
+            "--faults",
+            "--log-dir",
+            "--lockstep",
+        ];
+        maglev_calibration::cli::fuzz::arguments("maglevd", WORDS, |args| {
+            if let Ok(cli) = Cli::try_parse_from(args) {
+                match cli.command {
+                    Cmd::Run { abort_after, .. } => {
+                        assert!(abort_after.is_none_or(|s| s.is_finite() && s > 0.0));
+                    }
+                    Cmd::Ctl { timeout, .. } => assert!(timeout.is_finite() && timeout > 0.0),
+                    Cmd::HwCheck { ticks, .. } => assert!(ticks >= 1),
+                    _ => {}
+                }
+            }
+        });
+    }
 }

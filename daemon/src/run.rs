@@ -259,6 +259,9 @@ fn stability_gate(
 /// bogie's safety lines (e-stop, amplifier fault, enable, heartbeat).
 pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
     let (config, config_file) = load_config(opts.config.as_deref())?;
+    for w in config.weakened_safety() {
+        tracing::warn!(config = %config_file.path.display(), "weakened safety reaction: {w}");
+    }
     let params = load_params(&config, &config_file)?;
     let map = ChannelMap::load(&config.channel_map)?;
     // The out-of-process bench's amplifiers need the heartbeat and enable too.
@@ -268,6 +271,13 @@ pub fn prepare(opts: &RunOptions) -> Result<Prepared, DaemonError> {
             .map_err(|e| DaemonError::Backend(format!("{}: {e}", config.channel_map.display())))?;
     }
     let path = procedure::resolve(&opts.procedure, &config.procedures_dir);
+    if path.is_dir() {
+        return Err(FileError::whole_file(
+            &path,
+            "is a directory, not a procedure file (name a .toml file, or a procedure `maglevd procedures` lists)",
+        )
+        .into());
+    }
     if !path.is_file() {
         return Err(FileError::whole_file(
             &path,
@@ -626,6 +636,10 @@ impl RunControl {
     /// The software e-stop ([`Command::EStop`]): safe-off at once.
     pub fn estop(&self) {
         self.estop.store(true, Ordering::SeqCst);
+    }
+    /// Whether an e-stop waits to be relayed into the loop.
+    pub fn estop_requested(&self) -> bool {
+        self.estop.load(Ordering::SeqCst)
     }
     /// The operator's acknowledgement ([`Command::Acknowledge`]).
     pub fn acknowledge(&self) {
@@ -1029,6 +1043,15 @@ fn execute_on<D: Daq + Send + 'static>(
     if let Some(a) = opts.abort_after_s {
         run_metadata.insert("abort_after_s".into(), a.to_string());
     }
+    let weakened = p.config.weakened_safety();
+    run_metadata.insert(
+        "weakened_safety".into(),
+        if weakened.is_empty() {
+            "none".into()
+        } else {
+            weakened.join("; ")
+        },
+    );
     let mut files = vec![p.config_file.clone()];
     files.extend(p.files.iter().cloned());
 
@@ -1170,6 +1193,9 @@ pub fn check(opts: &RunOptions) -> Result<String, DaemonError> {
         "procedure {} is valid: {}",
         p.procedure.name, p.procedure.file.value.description
     );
+    for w in p.config.weakened_safety() {
+        let _ = writeln!(s, "  WARNING weakened safety reaction: {w}");
+    }
     let mut all = vec![&p.config_file];
     all.extend(p.files.iter());
     for f in all {

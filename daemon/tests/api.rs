@@ -6,78 +6,34 @@
 
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::PathBuf;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 
-struct Server {
-    child: Child,
-    socket: PathBuf,
-    dir: tempfile::TempDir,
+mod common;
+
+use common::Server;
+
+/// A server on the shipped config with overruns tolerated (a shared test
+/// machine is no real-time host).
+fn start(extra: &[&str]) -> Server {
+    Server::start_with(
+        &[(
+            "max_consecutive_overruns = 10",
+            "max_consecutive_overruns = 1000000000",
+        )],
+        extra,
+    )
 }
 
-impl Server {
-    fn start(extra: &[&str]) -> Server {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("maglevd.toml");
-        let calibration = Path::new(env!("CARGO_MANIFEST_DIR")).join("../calibration");
-        let config = std::fs::read_to_string(&shipped)
-            .expect("shipped config")
-            .replace("\"../calibration", &format!("\"{}", calibration.display()))
-            .replace(
-                "max_consecutive_overruns = 10",
-                "max_consecutive_overruns = 1000000000",
-            );
-        let config_path = dir.path().join("maglevd.toml");
-        std::fs::write(&config_path, config).expect("config");
-        let socket = dir.path().join("run").join("maglevd.sock");
-        let child = Command::new(env!("CARGO_BIN_EXE_maglevd"))
-            .arg("serve")
-            .arg("--socket")
-            .arg(&socket)
-            .arg("--config")
-            .arg(&config_path)
-            .arg("--log-dir")
-            .arg(dir.path())
-            .args(extra)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("maglevd serve starts");
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while UnixStream::connect(&socket).is_err() {
-            assert!(Instant::now() < deadline, "the server never listened");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        Server { child, socket, dir }
-    }
-
-    fn client(&self) -> Client {
-        let s = UnixStream::connect(&self.socket).expect("connect");
-        s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
-        Client {
-            out: s.try_clone().unwrap(),
-            reader: BufReader::new(s),
-        }
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while Instant::now() < deadline {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+fn client(server: &Server) -> Client {
+    let s = UnixStream::connect(&server.socket).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    Client {
+        out: s.try_clone().unwrap(),
+        reader: BufReader::new(s),
     }
 }
 
@@ -175,12 +131,12 @@ fn assert_err(r: &Value, contains: &str) {
 
 #[test]
 fn status_round_trip_names_the_peer_and_the_socket_is_0660() {
-    let server = Server::start(&["--lockstep"]);
+    let server = start(&["--lockstep"]);
     let mode = std::os::unix::fs::PermissionsExt::mode(
         &std::fs::metadata(&server.socket).unwrap().permissions(),
     );
     assert_eq!(mode & 0o777, 0o660);
-    let mut c = server.client();
+    let mut c = client(&server);
     let r = c.req(json!({"v": 1, "req": "status", "id": "abc"}));
     assert_ok(&r);
     assert_eq!(r["id"], json!("abc"));
@@ -200,9 +156,9 @@ fn status_round_trip_names_the_peer_and_the_socket_is_0660() {
 
 #[test]
 fn observers_are_refused_and_control_is_exclusive() {
-    let server = Server::start(&["--lockstep"]);
-    let mut a = server.client();
-    let mut b = server.client();
+    let server = start(&["--lockstep"]);
+    let mut a = client(&server);
+    let mut b = client(&server);
     let start = json!({"v": 1, "req": "start", "procedure": "six-decentralized"});
     assert_err(&a.req(start.clone()), "observe");
     assert_err(&a.simple("abort"), "observe");
@@ -215,7 +171,11 @@ fn observers_are_refused_and_control_is_exclusive() {
     assert_eq!(s["you_control"], json!(false));
     let a_id = a.simple("status")["you"]["id"].clone();
     assert_eq!(s["controller"]["id"], a_id);
-    assert_eq!(s["controller"]["pid"], json!(std::process::id()));
+    // Others see who holds control, not its process.
+    // SAFETY: getuid(2) has no preconditions.
+    assert_eq!(s["controller"]["uid"], json!(unsafe { libc::getuid() }));
+    assert_eq!(s["controller"]["pid"], Value::Null, "{s}");
+    assert_eq!(s["clients"], json!(2), "{s}");
     assert_ok(&a.simple("release_control"));
     assert_ok(&b.simple("take_control"));
     // The holder's disconnection releases control.
@@ -233,8 +193,8 @@ fn observers_are_refused_and_control_is_exclusive() {
 
 #[test]
 fn garbage_and_oversized_lines_get_errors_and_the_server_still_answers() {
-    let server = Server::start(&["--lockstep"]);
-    let mut c = server.client();
+    let server = start(&["--lockstep"]);
+    let mut c = client(&server);
     assert_err(&c.send_raw(b"garbage\n"), "malformed");
     assert_err(&c.send_raw(b"[1,2]\n"), "object");
     assert_err(&c.send_raw(b"{\"req\":\"status\"}\n"), "\"v\"");
@@ -248,19 +208,19 @@ fn garbage_and_oversized_lines_get_errors_and_the_server_still_answers() {
     assert_ok(&c.simple("status"));
     // A client that sends half a line and goes away does not stall the others.
     {
-        let mut half = server.client();
+        let mut half = client(&server);
         half.out.write_all(b"{\"v\":1,").unwrap();
     }
-    let mut d = server.client();
+    let mut d = client(&server);
     assert_ok(&d.simple("status"));
     assert_ok(&c.simple("status"));
 }
 
 #[test]
 fn estop_is_open_to_observers_and_latches_until_the_operator_acknowledges() {
-    let server = Server::start(&["--lockstep"]);
-    let mut op = server.client();
-    let mut obs = server.client();
+    let server = start(&["--lockstep"]);
+    let mut op = client(&server);
+    let mut obs = client(&server);
     assert_ok(&op.simple("take_control"));
     // The server starts latched: after a crash the bench may have tripped.
     let s = obs.simple("status");
@@ -287,9 +247,9 @@ fn estop_is_open_to_observers_and_latches_until_the_operator_acknowledges() {
 
 #[test]
 fn start_then_abort_lands_and_is_reported() {
-    let server = Server::start(&[]);
-    let mut op = server.client();
-    let mut obs = server.client();
+    let server = start(&[]);
+    let mut op = client(&server);
+    let mut obs = client(&server);
     op.operate();
     let r = op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"}));
     assert_ok(&r);
@@ -322,9 +282,9 @@ fn start_then_abort_lands_and_is_reported() {
 
 #[test]
 fn losing_the_operator_during_a_run_lands_the_bogie() {
-    let server = Server::start(&[]);
-    let mut op = server.client();
-    let mut obs = server.client();
+    let server = start(&[]);
+    let mut op = client(&server);
+    let mut obs = client(&server);
     op.operate();
     assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
     std::thread::sleep(Duration::from_millis(1000));
@@ -346,7 +306,7 @@ fn losing_the_operator_during_a_run_lands_the_bogie() {
 
 #[test]
 fn ctl_prints_one_reply_per_request_on_one_connection() {
-    let server = Server::start(&["--lockstep"]);
+    let server = start(&["--lockstep"]);
     let out = Command::new(env!("CARGO_BIN_EXE_maglevd"))
         .arg("ctl")
         .arg("--socket")
@@ -386,9 +346,9 @@ fn ctl_prints_one_reply_per_request_on_one_connection() {
 
 #[test]
 fn telemetry_during_a_lockstep_run_is_decimated_with_min_and_max() {
-    let server = Server::start(&["--lockstep"]);
-    let mut sub = server.client();
-    let mut op = server.client();
+    let server = start(&["--lockstep"]);
+    let mut sub = client(&server);
+    let mut op = client(&server);
     assert_err(
         &sub.req(json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": 5000})),
         "rate_hz",
@@ -451,10 +411,10 @@ fn telemetry_during_a_lockstep_run_is_decimated_with_min_and_max() {
 
 #[test]
 fn a_client_that_stops_reading_is_dropped_and_does_not_delay_another() {
-    let server = Server::start(&["--lockstep"]);
-    let mut stalled = server.client();
-    let mut reader = server.client();
-    let mut op = server.client();
+    let server = start(&["--lockstep"]);
+    let mut stalled = client(&server);
+    let mut reader = client(&server);
+    let mut op = client(&server);
     // The stalled client asks for twenty times the reader's lines. The
     // reader must drain its own as fast as a lockstep run makes them, on a
     // machine that runs the other tests beside it: at 50 Hz its queue holds
@@ -501,7 +461,7 @@ fn a_client_that_stops_reading_is_dropped_and_does_not_delay_another() {
         20 * windows.len()
     );
     let s = op.simple("status");
-    assert_eq!(s["clients"].as_array().unwrap().len(), 2, "{s}");
+    assert_eq!(s["clients"], json!(2), "{s}");
 }
 
 #[test]
@@ -510,14 +470,14 @@ fn tcp_needs_the_token_on_its_first_line() {
     let token_dir = tempfile::tempdir().unwrap();
     let token_file = token_dir.path().join("token");
     std::fs::write(&token_file, "s3cret-token\n").unwrap();
-    let server = Server::start(&[
+    let server = start(&[
         "--lockstep",
         "--tcp",
         "0",
         "--token-file",
         token_file.to_str().unwrap(),
     ]);
-    let port = server.client().simple("status")["tcp_port"]
+    let port = client(&server).simple("status")["tcp_port"]
         .as_u64()
         .expect("a tcp port") as u16;
     let talk = |first: &str| -> (Vec<Value>, TcpStream) {
@@ -563,9 +523,7 @@ fn tcp_needs_the_token_on_its_first_line() {
     );
     // The Unix socket needs no auth.
     assert_err(
-        &server
-            .client()
-            .req(json!({"v": 1, "req": "auth", "token": "x"})),
+        &client(&server).req(json!({"v": 1, "req": "auth", "token": "x"})),
         "Unix socket",
     );
     // --tcp without --token-file is refused at the command line.
@@ -576,27 +534,91 @@ fn tcp_needs_the_token_on_its_first_line() {
     assert_eq!(out.status.code(), Some(2), "{out:?}");
 }
 
+/// 10,000 request lines, near misses of the protocol and arbitrary bytes
+/// (every request name, with and without its arguments, wrong types,
+/// repeated keys, long lines), against the live server on one connection:
+/// each gets exactly one reply, in order (a `status` sentinel after each
+/// proves no second reply and no silence), and the server keeps answering.
 #[test]
-fn arbitrary_lines_get_error_replies_from_the_live_server() {
+fn every_request_line_gets_exactly_one_reply_from_the_live_server() {
     use proptest::prelude::*;
     use proptest::test_runner::{Config, TestRunner};
-    let server = Server::start(&["--lockstep"]);
-    let c = std::cell::RefCell::new(server.client());
+    let server = start(&["--lockstep"]);
+    let c = std::cell::RefCell::new(client(&server));
     let mut runner = TestRunner::new(Config {
-        cases: 300,
+        cases: 10_000,
+        failure_persistence: None,
         ..Config::default()
     });
-    let line = prop::collection::vec(
+    let mut known = maglevd::api::protocol::REQUESTS.to_vec();
+    known.extend(["fly", ""]);
+    let names = prop::sample::select(known);
+    let values = prop::sample::select(vec![
+        "1",
+        "0",
+        "-1",
+        "1e999",
+        "null",
+        "true",
+        "\"x\"",
+        "[]",
+        "{}",
+        "0.0105",
+        "1000",
+        "\"six-nonexistent\"",
+        "7",
+        "\"\\u0000\"",
+    ]);
+    let keys = prop::sample::select(vec![
+        "v",
+        "req",
+        "id",
+        "procedure",
+        "rate_hz",
+        "events",
+        "gap_m",
+        "magnet",
+        "token",
+    ]);
+    let shaped = (names, prop::collection::vec((keys, values), 0..4)).prop_map(|(name, kv)| {
+        let mut line = format!("{{\"v\":1,\"req\":\"{name}\"");
+        for (k, v) in kv {
+            line += &format!(",\"{k}\":{v}");
+        }
+        line + "}"
+    });
+    let bytes = prop::collection::vec(
         any::<u8>().prop_filter("no newline", |b| *b != b'\n'),
-        1..400,
+        1..300,
     )
-    .prop_filter("not blank", |v| !v.iter().all(u8::is_ascii_whitespace));
+    .prop_map(|v| String::from_utf8_lossy(&v).into_owned());
+    let long = Just("x".repeat(70 * 1024));
+    let line = prop_oneof![8 => shaped, 4 => bytes, 1 => long]
+        .prop_filter("not blank", |l| !l.trim().is_empty());
+    let count = std::cell::Cell::new(0u64);
     runner
-        .run(&line, |mut bytes| {
-            bytes.push(b'\n');
-            let r = c.borrow_mut().send_raw(&bytes);
-            prop_assert_eq!(&r["ok"], &json!(false));
-            prop_assert!(r["error"].is_string());
+        .run(&line, |l| {
+            count.set(count.get() + 1);
+            let n = count.get();
+            let mut c = c.borrow_mut();
+            let sentinel = format!("{{\"v\":1,\"req\":\"status\",\"id\":\"sentinel-{n}\"}}\n");
+            c.out
+                .write_all(format!("{l}\n{sentinel}").as_bytes())
+                .unwrap();
+            let mut replies = 0;
+            loop {
+                let v = c.next().expect("the server answers");
+                if v.get("stream").is_some() {
+                    continue;
+                }
+                if v["id"] == json!(format!("sentinel-{n}")) {
+                    break;
+                }
+                prop_assert_eq!(&v["v"], &json!(1));
+                prop_assert!(v["ok"].is_boolean(), "{}", v);
+                replies += 1;
+            }
+            prop_assert_eq!(replies, 1, "line {:?}", l);
             Ok(())
         })
         .unwrap();
@@ -606,10 +628,10 @@ fn arbitrary_lines_get_error_replies_from_the_live_server() {
 #[test]
 fn set_gap_in_the_hold_moves_the_gap_and_out_of_range_or_observers_are_refused() {
     // Paced: the hold lasts 4 s of wall time, long enough to ask in it.
-    let server = Server::start(&[]);
-    let mut sub = server.client();
-    let mut op = server.client();
-    let mut obs = server.client();
+    let server = start(&[]);
+    let mut sub = client(&server);
+    let mut op = client(&server);
+    let mut obs = client(&server);
     let set = |g: f64| json!({"v": 1, "req": "set_gap", "gap_m": g});
     assert_err(&op.req(set(0.0105)), "observe");
     op.operate();
@@ -626,8 +648,17 @@ fn set_gap_in_the_hold_moves_the_gap_and_out_of_range_or_observers_are_refused()
         }
     }
     assert_err(&obs.req(set(0.0105)), "observe");
-    assert_err(&op.req(set(0.03)), "max_safe_m");
+    assert_err(&op.req(set(0.03)), "skids");
     assert_err(&op.req(set(0.0045)), "min_safe_m");
+    // One corner off the others bends the stiff frame: refused.
+    assert_err(
+        &op.req(json!({"v": 1, "req": "set_gap", "gap_m": 0.0105, "magnet": 1})),
+        "stiffness",
+    );
+    // The ends are inclusive, typed as documented (the last command wins).
+    for edge in [0.0055, 0.0175] {
+        assert_ok(&op.req(set(edge)));
+    }
     let r = op.req(set(0.0112));
     assert_ok(&r);
     // The gaps follow: by the end of the hold they sit near 11.2 mm.
@@ -687,8 +718,8 @@ fn primary_group_name() -> String {
 #[test]
 fn a_configured_group_admits_its_members_to_control() {
     let group = primary_group_name();
-    let server = Server::start(&["--lockstep", "--group", &group]);
-    let mut c = server.client();
+    let server = start(&["--lockstep", "--group", &group]);
+    let mut c = client(&server);
     assert_eq!(c.simple("status")["you_may_control"], json!(true));
     assert_ok(&c.simple("take_control"));
     // A group without our uid refuses us, unless we are root (always admitted);
@@ -708,8 +739,8 @@ fn a_configured_group_admits_its_members_to_control() {
             }
         }
         if let Some(name) = other {
-            let server = Server::start(&["--lockstep", "--group", name]);
-            let mut c = server.client();
+            let server = start(&["--lockstep", "--group", name]);
+            let mut c = client(&server);
             let r = c.simple("take_control");
             if r["ok"] == json!(false) {
                 assert_err(&r, name);
@@ -737,4 +768,69 @@ fn an_unknown_group_makes_serve_exit_with_one_sentence() {
         "{err}"
     );
     assert!(!dir.path().join("s.sock").exists());
+}
+
+#[test]
+fn the_last_telemetry_window_shows_the_latched_estop_to_every_subscriber() {
+    let server = start(&["--lockstep"]);
+    let mut op = client(&server);
+    let (lift_tx, lift_rx) = std::sync::mpsc::channel();
+    // Each subscriber read on its own thread, as fast as the run makes lines.
+    let readers: Vec<_> = [1000u32, 7]
+        .into_iter()
+        .map(|rate| {
+            let mut c = client(&server);
+            let r = c.req(json!({"v": 1, "req": "subscribe_telemetry", "rate_hz": rate}));
+            assert_ok(&r);
+            // The latch comes first, as it stands.
+            let l = c.next().unwrap();
+            assert_eq!(l["stream"], json!("latch"), "{l}");
+            assert_eq!(l["latched_by"], json!("boot"), "{l}");
+            let lift = lift_tx.clone();
+            std::thread::spawn(move || {
+                let (mut last, mut latch) = (None, None);
+                loop {
+                    let v = c.next().expect("the stream");
+                    match v["stream"].as_str() {
+                        Some("telemetry") => {
+                            if v["stage"] == json!("lift") {
+                                let _ = lift.send(());
+                            }
+                            last = Some(v);
+                        }
+                        Some("latch") => latch = Some(v),
+                        Some("event") if v["event"] == json!("finished") => break,
+                        _ => {}
+                    }
+                }
+                (rate, last.expect("windows"), latch.expect("the latch line"))
+            })
+        })
+        .collect();
+    op.operate();
+    assert_ok(&op.req(json!({"v": 1, "req": "start", "procedure": "six-decentralized"})));
+    lift_rx.recv().expect("a subscriber saw the lift");
+    assert_ok(&op.simple("estop"));
+    let last_run = wait_for_run_end(&mut op);
+    let ticks = last_run["ticks"].as_u64().expect("ticks");
+    for r in readers {
+        let (rate, last, latch) = r.join().expect("a subscriber");
+        let end = last["tick"].as_u64().unwrap() + last["ticks"].as_u64().unwrap() - 1;
+        println!(
+            "{rate} Hz: last window ticks {}..={end} of {ticks}, first fault {}",
+            last["tick"], last["first_fault"]
+        );
+        assert_eq!(
+            end + 1,
+            ticks,
+            "{rate} Hz: the run's last ticks are in its last window: {last}"
+        );
+        assert_eq!(
+            last["first_fault"],
+            json!("software_estop"),
+            "{rate} Hz: {last}"
+        );
+        assert_eq!(last["amplifier_enable"], json!(false), "{rate} Hz: {last}");
+        assert_eq!(latch["latched_by"], json!("estop"), "{rate} Hz: {latch}");
+    }
 }

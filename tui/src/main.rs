@@ -7,8 +7,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use maglev_calibration::BogieParams;
 use maglev_tui::app::{App, Limits, Source};
-use maglev_tui::console::{self, Driver};
-use maglev_tui::live::{Address, Connection};
+use maglev_tui::console::{self, Driver, Live};
+use maglev_tui::live::Address;
 use maglev_tui::replay::Replay;
 
 #[derive(Parser)]
@@ -39,7 +39,7 @@ enum Command {
     Replay {
         file: PathBuf,
         /// Start at this time into the run (s).
-        #[arg(long, default_value_t = 0.0)]
+        #[arg(long, default_value_t = 0.0, value_parser = maglev_calibration::cli::non_negative_seconds)]
         at: f64,
     },
 }
@@ -83,13 +83,14 @@ fn prepare(cli: &Cli) -> Result<(App, Driver), String> {
         None => {
             let limits = Limits::from_params(&params(cli.params.as_deref())?);
             let addr = address(cli)?;
-            let mut c = Connection::open(&addr).map_err(|e| e.to_string())?;
-            console::greet(&mut c).map_err(|e| format!("{}: {e}", addr.describe()))?;
             let source = Source::Live {
                 address: addr.describe(),
-                connected: true,
+                connected: false,
             };
-            Ok((App::new(source, limits), Driver::Live(c)))
+            let mut app = App::new(source, limits);
+            // Not reached yet: the console waits for the server and reconnects.
+            let live = Live::new(addr, &mut app);
+            Ok((app, Driver::Live(Box::new(live))))
         }
     }
 }
@@ -98,10 +99,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let (app, driver) = match prepare(&cli) {
         Ok(x) => x,
-        Err(e) => {
-            eprintln!("maglev-tui: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return maglev_calibration::cli::refused("maglev-tui", e),
     };
     let mut terminal = ratatui::init();
     let result = console::run(&mut terminal, app, driver);
@@ -109,8 +107,35 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("maglev-tui: {e}");
-            ExitCode::FAILURE
+            eprintln!("maglev-tui: the terminal: {e}");
+            ExitCode::from(maglev_calibration::cli::FAILED)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Any arguments: a clean refusal or values in range, never a panic.
+    #[test]
+    fn arbitrary_arguments_never_panic_and_what_parses_is_in_range() {
+        const WORDS: &[&str] = &[
+            "replay",
+            "--at",
+            "--socket",
+            "--tcp",
+            "--token-file",
+            "--params",
+            "127.0.0.1:7878",
+            "log.mcap",
+        ];
+        maglev_calibration::cli::fuzz::arguments("maglev-tui", WORDS, |args| {
+            if let Ok(cli) = Cli::try_parse_from(args) {
+                if let Some(Command::Replay { at, .. }) = cli.command {
+                    assert!(at.is_finite() && at >= 0.0);
+                }
+            }
+        });
     }
 }
